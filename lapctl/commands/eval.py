@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from lapctl.eval.gp_report import gp_markdown, write_gp_plot
 from lapctl.eval.report import results_json, results_markdown, write_plots
 from lapctl.eval.runner import Job, evaluate, parse_strategies
 from lapctl.exceptions import ConfigError
@@ -64,12 +65,15 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     text = results_json(summary)
     (out / "results.json").write_text(text + "\n", encoding="utf-8")
-    (out / "results.md").write_text(results_markdown(summary, scn.description), encoding="utf-8")
+    gp_text = gp_markdown(summary)
+    md = results_markdown(summary, scn.description) + ("\n" + gp_text + "\n" if gp_text else "")
+    (out / "results.md").write_text(md, encoding="utf-8")
     if not args.no_plots:
         write_plots(res, cfg, out)
+        write_gp_plot(res, cfg, out)
     if args.json:
         sys.stdout.write(text + "\n")
     else:
-        print(results_markdown(summary, scn.description))
+        print(md)
         print(f"wrote {out}/results.json, results.md" + ("" if args.no_plots else " and plots"))
     return 0

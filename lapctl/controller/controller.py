@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from statistics import NormalDist
 
 import numpy as np
@@ -25,6 +26,10 @@ from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
 _ZERO_TOL = 1e-12
+
+#: ``oracle(J_f (2, n), U (Np, n), dt_s) -> mu (Np, 2)``: a residual mean from outside the
+#: controller (the simulator's true plant, for the ``oracle`` evaluation variant).
+ResidualOracle = Callable[[Array, Array, float], Array]
 
 
 @dataclass
@@ -81,8 +86,11 @@ class Controller:
         strategy: str | None = None,
         gp_offline: tuple[Array, Array] | None = None,
         model: EyeInHand | None = None,
+        residual_oracle: ResidualOracle | None = None,
     ) -> None:
+        """``residual_oracle``: use its mean instead of the GP's (zero variance), evaluation only."""
         self.cfg = cfg
+        self.residual_oracle = residual_oracle
         self.model = model or EyeInHand.from_config(cfg)
         self.n = cfg.robot.n_joints
         self.f = cfg.camera.f_px
@@ -119,6 +127,9 @@ class Controller:
     def set_strategy(self, name: str) -> None:
         """Switch preset (``classical``, ``fully_tracking``, ``visionsafe``, ``visionsafe_enhanced``)."""
         preset = get_preset(name)
+        if self.residual_oracle is not None:
+            # The oracle's mean enters the QP as the GP's would (EQpred), with zero variance.
+            preset = replace(preset, gp=True)
         self.preset = preset
         self.params = params_for(self.cfg, preset)
         self.strategy = name
@@ -285,7 +296,10 @@ class Controller:
         s_bar[1:] = s0 + p.dt_s * np.cumsum(vel, axis=0)
 
         # GP: mean and variance along the horizon at the linearization points (EQpred, EQcov).
-        if self.preset.gp:
+        if self.residual_oracle is not None:
+            mu = np.asarray(self.residual_oracle(J, steps, p.dt_s), dtype=float)
+            sigma = np.zeros(p.Np + 1)
+        elif self.preset.gp:
             Z = self._features(s_bar[:-1], steps, q)
             mu, var = self.gp.predict(Z)
             sigma = propagate_sigma_s(
@@ -318,7 +332,7 @@ class Controller:
             self._u_commanded = zero
             common["s_next_px"] = self._next_px(x, mu, zero)
             end = self.c_px + self.f * (
-                x.s0 + p.dt_s * (p.Np * x.drift + (np.sum(mu, axis=0) if self.preset.gp else 0.0))
+                x.s0 + p.dt_s * (p.Np * x.drift + (np.sum(mu, axis=0) if self._uses_mu else 0.0))
             )
             common["s_horizon_px"] = (float(end[0]), float(end[1]))
             t_end = time.perf_counter_ns()
@@ -369,6 +383,21 @@ class Controller:
 
     # ------------------------------------------------------------------ pieces
 
+    @property
+    def _uses_mu(self) -> bool:
+        return self.preset.gp or self.residual_oracle is not None
+
+    def gp_at(self, u: Array) -> tuple[Array, float] | None:
+        """GP posterior ``(mean (2,) [f-units/s], variance [(f-units/s)^2])`` at the current
+        estimate, joint angles and command ``u`` (n,); None without an estimate or a joint state.
+
+        The GP's own answer, whatever the preset; for evaluation against the true residual."""
+        if self._q is None or not self.kf.initialized:
+            return None
+        z = self._features(self.kf.s[None, :], np.asarray(u, dtype=float)[None, :], self._q)
+        mean, var = self.gp.predict(z)
+        return mean[0].copy(), float(var[0])
+
     def _features(self, S: Array, U: Array, q: Array) -> Array:
         """GP inputs ``z`` (m, D) from points S (m, 2), inputs U (m, n) and the joints q (n,)."""
         cols: list[Array] = []
@@ -399,7 +428,7 @@ class Controller:
 
     def _next_px(self, x: VpcInputs, mu: Array, u0: Array) -> tuple[float, float]:
         """EQpred one loop period ahead with the command ``u0`` [px]."""
-        m0 = mu[0] if self.preset.gp else 0.0
+        m0 = mu[0] if self._uses_mu else 0.0
         s1 = x.s0 + self.params.loop_dt_s * (x.J @ u0 + x.drift + m0)
         px = self.c_px + self.f * s1
         return (float(px[0]), float(px[1]))
@@ -409,7 +438,7 @@ class Controller:
         if not self.preset.cbf:
             return 0.0
         p = self.params
-        m0 = mu[0] if self.preset.gp else 0.0
+        m0 = mu[0] if self._uses_mu else 0.0
         s1 = x.s0 + p.dt_s * (x.J @ u0 + x.drift + m0)
         d = s1 - s_bar[1]
         return float(d @ d)

@@ -135,6 +135,75 @@ def est_rmse(s_est_px: ArrayLike, s_true_px: ArrayLike, radius_px: float) -> flo
     return float(np.sqrt(np.mean(err * err))) if err.size else float("nan")
 
 
+def gp_explained(true: ArrayLike, mean: ArrayLike, mask: ArrayLike | None = None) -> float:
+    """``1 - MSE(true - mean) / MSE(true)`` over rows (K, 2) where both exist (and ``mask``).
+
+    The share of the true model residual's power the GP mean removes: 1 = perfect, 0 = no better
+    than predicting zero, negative = worse than zero. NaN without rows or with a zero residual.
+    """
+    t, g = _points(true), _points(mean)
+    ok = np.isfinite(t).all(axis=1) & np.isfinite(g).all(axis=1)
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)
+    if not ok.any():
+        return float("nan")
+    power = float(np.mean(t[ok] ** 2))
+    if power <= 0.0:
+        return float("nan")
+    return 1.0 - float(np.mean((t[ok] - g[ok]) ** 2)) / power
+
+
+def gp_coverage(
+    true: ArrayLike, mean: ArrayLike, var: ArrayLike, k_sigma: float, mask: ArrayLike | None = None
+) -> float:
+    """Share of true residual components within ``k_sigma`` posterior std of the GP mean.
+
+    ``true``, ``mean`` (K, 2), ``var`` (K,) shared by both outputs; each output counts once, so
+    a calibrated Gaussian gives 0.683 at 1 sigma and 0.954 at 2. NaN without rows.
+    """
+    t, g = _points(true), _points(mean)
+    v = np.asarray(var, dtype=float)
+    ok = np.isfinite(t).all(axis=1) & np.isfinite(g).all(axis=1) & np.isfinite(v)
+    if mask is not None:
+        ok &= np.asarray(mask, dtype=bool)
+    if not ok.any():
+        return float("nan")
+    sd = np.sqrt(np.maximum(v[ok], 0.0))[:, None]
+    return float(np.mean(np.abs(t[ok] - g[ok]) <= k_sigma * sd))
+
+
+def gp_truth_metrics(
+    true: ArrayLike, mean: ArrayLike, var: ArrayLike, active: ArrayLike
+) -> dict[str, float]:
+    """``gp_explained`` and coverage at 1 and 2 sigma, overall and over ``active`` cycles, and
+    the RMS of the true residual [f-units/s]; empty when the run has no GP record."""
+    g = np.asarray(mean, dtype=float)
+    if g.size == 0 or not np.isfinite(g).any():
+        t = np.asarray(true, dtype=float)
+        ok = np.isfinite(t).all(axis=1) if t.size else np.zeros(0, dtype=bool)
+        return {"true_residual_rms": float(np.sqrt(np.mean(t[ok] ** 2)))} if ok.any() else {}
+    act = np.asarray(active, dtype=bool)
+    t = np.asarray(true, dtype=float)
+    ok = np.isfinite(t).all(axis=1)
+    out = {"true_residual_rms": float(np.sqrt(np.mean(t[ok] ** 2))) if ok.any() else float("nan")}
+    for suffix, mask in (("", None), ("_active", act)):
+        out[f"gp_explained{suffix}"] = gp_explained(t, g, mask)
+        out[f"gp_in_1sigma{suffix}"] = gp_coverage(t, g, var, 1.0, mask)
+        out[f"gp_in_2sigma{suffix}"] = gp_coverage(t, g, var, 2.0, mask)
+    return out
+
+
+def gap_closed(baseline: float, learned: float, oracle: float) -> float:
+    """Share of the ``baseline -> oracle`` gap that ``learned`` closes: ``(b - l) / (b - o)``.
+
+    1 = as good as the oracle, 0 = no better than the baseline; NaN when the gap is not positive.
+    """
+    gap = baseline - oracle
+    if not (np.isfinite(gap) and gap > 0.0 and np.isfinite(learned)):
+        return float("nan")
+    return float((baseline - learned) / gap)
+
+
 def mean_std(values: ArrayLike) -> dict[str, float]:
     """``{"mean", "std", "min", "max"}`` over finite values (NaN when none; std with ddof 0)."""
     v = np.asarray(values, dtype=float)
@@ -155,6 +224,10 @@ __all__ = [
     "deviation",
     "est_rmse",
     "fovsr",
+    "gap_closed",
+    "gp_coverage",
+    "gp_explained",
+    "gp_truth_metrics",
     "inside_fov",
     "mac",
     "mac_series",

@@ -26,6 +26,11 @@ from lapctl.sim.scenario import Scenario
 Array = NDArray[np.float64]
 
 _STATUS_CODES = {s: i for i, s in enumerate(CycleStatus)}
+#: Evaluation-only variants: name -> the preset it runs. ``oracle``: VisionSafe whose prediction
+#: uses the TRUE plant's residual (exact DH, friction, lag, payload; noise and latency still on),
+#: the upper bound of what residual learning can give (``SimPlant.oracle_residual``).
+EVAL_VARIANTS = {"oracle": "visionsafe"}
+ALL_STRATEGIES = (*STRATEGIES, *EVAL_VARIANTS)
 # Wall-clock solve budget in lockstep runs [s]: large, so a run does not depend on machine load.
 LOCKSTEP_SOLVE_BUDGET_S = 1.0
 
@@ -50,6 +55,9 @@ class Trace:
     ``qd_rad_s`` (K, n) the command applied over the cycle; ``camera_m`` (K, 3) the true camera
     origin in ``base``; ``h_px2``, ``sigma_s_px``, ``slack``, ``solve_us`` (K,); ``active`` (K,)
     bool; ``status`` (K,) CycleStatus index; ``target`` (K,) the current target id ("" if none).
+    ``true_residual`` (K, 2): the plant's true model residual over the cycle
+    (``SimPlant.last_true_residual``) [f-units/s]; ``gp_mean`` (K, 2), ``gp_var`` (K,): the GP's
+    posterior at the cycle's estimate and applied command (NaN in presets without the GP).
     """
 
     strategy: str
@@ -71,6 +79,9 @@ class Trace:
     tips_px: dict[str, Array] = field(default_factory=dict)
     target: list[str] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
+    true_residual: Array = field(default_factory=lambda: np.zeros((0, 2)))
+    gp_mean: Array = field(default_factory=lambda: np.zeros((0, 2)))
+    gp_var: Array = field(default_factory=lambda: np.zeros(0))
 
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[Array, Array] | None:
@@ -101,7 +112,11 @@ def run_closed_loop(
     a run is a function of the seed.
     """
     plant = SimPlant(cfg, scenario, seed, nominal=nominal)
-    ctrl = Controller(lockstep_config(cfg), strategy, gp_offline=load_gp_offline(cfg))
+    oracle = plant.oracle_residual if strategy in EVAL_VARIANTS else None
+    ctrl = Controller(
+        lockstep_config(cfg), EVAL_VARIANTS.get(strategy, strategy),
+        gp_offline=load_gp_offline(cfg), residual_oracle=oracle,
+    )
     dt = 1.0 / cfg.loop.rate_hz
     K = int(np.ceil(plant.duration_s / dt - 1e-9))
     n = plant.n
@@ -124,7 +139,11 @@ def run_closed_loop(
         active=np.zeros(K, dtype=bool),
         status=np.zeros(K, dtype=np.int64),
         tips_px={tool: nan2.copy() for tool in plant.tool_ids},
+        true_residual=nan2.copy(),
+        gp_mean=nan2.copy(),
+        gp_var=np.full(K, np.nan),
     )
+    with_gp = ctrl.preset.gp and oracle is None
     last_target: tuple[str, str] | None = None
     for k in range(K):
         obs = plant.observe()
@@ -154,7 +173,10 @@ def run_closed_loop(
         tr.active[k] = out.active
         tr.status[k] = _STATUS_CODES[out.status]
         tr.target.append(obs.target.id if obs.target is not None else "")
+        if with_gp and (g := ctrl.gp_at(qd)) is not None:
+            tr.gp_mean[k], tr.gp_var[k] = g
         plant.step(qd, dt)
+        tr.true_residual[k] = plant.last_true_residual
     tr.counters = dict(ctrl.counters)
     tr.counters["plant_frames"] = plant.frames_captured
     tr.counters["plant_detections_dropped"] = plant.detections_dropped
@@ -204,6 +226,9 @@ def run_metrics(
         out["mae"], out["rmse"] = mae, rmse
         out["nominal_fovsr"] = m.fovsr(nominal.s_true_px, c, r)
         out["nominal_pred_rmse"] = m.pred_rmse(nominal.s_pred_px, nominal.s_true_px, r)
+    out.update(m.gp_truth_metrics(
+        disturbed.true_residual, disturbed.gp_mean, disturbed.gp_var, disturbed.active
+    ))
     return out
 
 
@@ -246,10 +271,12 @@ def parse_strategies(text: str | Sequence[str]) -> list[str]:
     """``all`` or a comma list of preset names, validated."""
     items = [t.strip() for t in (text.split(",") if isinstance(text, str) else text) if t.strip()]
     if items == ["all"]:
-        return list(STRATEGIES)
-    bad = [s for s in items if s not in STRATEGIES]
+        return list(ALL_STRATEGIES)
+    bad = [s for s in items if s not in ALL_STRATEGIES]
     if bad or not items:
-        raise ConfigError(f"unknown strategy {bad or items}; known: all, {', '.join(STRATEGIES)}")
+        raise ConfigError(
+            f"unknown strategy {bad or items}; known: all, {', '.join(ALL_STRATEGIES)}"
+        )
     return items
 
 
@@ -290,6 +317,8 @@ def evaluate(
 
 
 __all__ = [
+    "ALL_STRATEGIES",
+    "EVAL_VARIANTS",
     "EvalResult",
     "Job",
     "Trace",

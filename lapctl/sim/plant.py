@@ -129,6 +129,8 @@ class SimPlant:
         self._qd_lag = np.zeros(self.n)
         self._qd_noise = np.zeros(self.n)
         self._q_link = self._link_angles(self._q_motor)
+        #: :meth:`_true_residual` of the last :meth:`step` (2,) [f-units/s].
+        self.last_true_residual = np.full(2, np.nan)
 
         # Scene placement: the true camera at the start pose sees what the nominal one would.
         T_true_home = self.true_model.camera_pose(self._q_link)
@@ -266,6 +268,7 @@ class SimPlant:
         else:
             self._qd_noise = np.zeros(self.n)
         tau = d.cable_elasticity.time_constant_s if d.cable_elasticity.enabled else 0.0
+        t0, q_motor0, q_link0 = self.t_s, self._q_motor.copy(), self._q_link.copy()
         t_end = self.t_s + dt_s
         sub = self.scenario.plant_substep_s
         while self.t_s < t_end - _EPS_S:
@@ -281,6 +284,89 @@ class SimPlant:
         self.t_s = t_end
         self._q_link = self._link_angles(self._q_motor)
         self._capture_due()
+        self.last_true_residual = self._true_residual(t0, q_motor0, q_link0, qd, dt_s)
+
+    # ------------------------------------------------------------------ ground truth of the GP
+
+    def _true_residual(
+        self, t_s: float, q_motor0: Array, q_link0: Array, qd_cmd: Array, dt_s: float
+    ) -> Array:
+        """The model residual the GP should learn over the step just taken (EQy, noise-free).
+
+        ``(s(T_1, p) - s(T_0, p)) / dt - J_s^nom u`` [f-units/s]: the image motion of the tracked
+        point caused by the TRUE camera motion over the step (the instruments held at ``t_s``),
+        minus the nominal model's ``J_s u`` for the same command ``u``, reported joint angles
+        and true point and depth at the step's start. NaN when the point has no projection.
+        """
+        a = self._tracked_px(self.true_model.camera_pose(q_link0), t_s)
+        b = self._tracked_px(self.true_model.camera_pose(self._q_link), t_s)
+        if a is None or b is None:
+            return np.full(2, np.nan)
+        (s_a, d_a), (s_b, _) = a, b
+        _, J_r = self.nominal_model.camera_jacobian(q_motor0)
+        J_nom = self.nominal_model.image_jacobian(s_a, d_a, J_r)
+        return np.asarray(((s_b - s_a) / dt_s - J_nom @ qd_cmd) / self.cfg.camera.f_px)
+
+    def _tracked_px(self, T: Array, t_s: float) -> tuple[Array, float] | None:
+        """The tracked point [px] and its depth [m] seen by a camera at pose ``T`` at ``t_s``."""
+        R, o = T[:3, :3], T[:3, 3]
+        cam = self.true_model.camera
+        tips_px: dict[str, Array] = {}
+        tips_d: dict[str, float] = {}
+        for tool in self.tool_ids:
+            pc = R.T @ (self.tip_in_base(tool, t_s) - o)
+            if pc[2] > 1e-6:
+                tips_px[tool] = cam.project(pc)
+                tips_d[tool] = float(pc[2])
+        s_tgt: Array | None = None
+        d_tgt: float | None = None
+        tid, _ = self.current_target(t_s)
+        if tid is not None:
+            pc = R.T @ (self._targets_true[tid] - o)
+            if pc[2] > 1e-6:
+                s_tgt, d_tgt = cam.project(pc), float(pc[2])
+        s, d = self._tracked_truth(tips_px, tips_d, s_tgt, d_tgt)
+        if s is None or d is None:
+            return None
+        return np.array(s), d
+
+    def oracle_residual(self, J_f: Array, U: Array, dt_s: float, t_s: float | None = None) -> Array:
+        """The TRUE plant's residual along a planned command sequence (the ``oracle`` variant).
+
+        ``U`` (Np, n) joint velocity commands, one per prediction step of ``dt_s`` [s], from the
+        plant's state now (motor angles, cable-lag velocity); ``J_f`` (2, n) the controller's
+        image Jacobian [f-units/rad]. Returns ``mu`` (Np, 2) [f-units/s] such that
+        ``s_i+1 = s_i + dt (J_f u_i + s_dot_inst + mu_i)`` is the true plant's image motion of the
+        tracked point (exact DH, friction, cable lag, payload; no noise): the mean a perfect
+        residual model would give the QP. The instruments are held at ``t_s`` (default now).
+        """
+        U = np.asarray(U, dtype=float)
+        t = self.t_s if t_s is None else t_s
+        d = self.dist
+        tau = d.cable_elasticity.time_constant_s if d.cable_elasticity.enabled else 0.0
+        q_motor, qd_lag = self._q_motor.copy(), self._qd_lag.copy()
+        mu = np.zeros((U.shape[0], 2))
+        prev = self._tracked_px(self.true_model.camera_pose(self._link_angles(q_motor)), t)
+        if prev is None:
+            return mu
+        f = self.cfg.camera.f_px
+        for i, u in enumerate(U):
+            v = friction_velocity(u, d.friction.coulomb_rad_s, d.friction.viscous_ratio) if (
+                d.friction.enabled
+            ) else u
+            if tau > 0.0:
+                e = math.exp(-dt_s / tau)
+                q_motor = q_motor + v * dt_s + (qd_lag - v) * tau * (1.0 - e)
+                qd_lag = v + (qd_lag - v) * e
+            else:
+                q_motor = q_motor + v * dt_s
+            q_motor = np.clip(q_motor, self._q_min, self._q_max)
+            nxt = self._tracked_px(self.true_model.camera_pose(self._link_angles(q_motor)), t)
+            if nxt is None:
+                break
+            mu[i] = (nxt[0] - prev[0]) / (f * dt_s) - J_f @ u
+            prev = nxt
+        return mu
 
     def _integrate(self, v: Array, tau: float, h: float) -> None:
         if tau > 0.0:

@@ -185,3 +185,39 @@ def test_horizon_prediction_matches_a_rollout_of_the_plan() -> None:
     # The plan moves the point toward the centre.
     c = np.array(cfg.fov_center_px)
     assert np.linalg.norm(np.array(out.s_horizon_px) - c) < np.linalg.norm(np.array(out.s_px) - c)
+
+
+def _one_active_step(ctl: Controller) -> object:
+    q = np.array(ctl.cfg.robot.q_home_rad)
+    # Outside the comfort disk, inside the FoV: the dead-band presets are active.
+    ctl.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 1000.0, 512.0, 0.08),)), 0)
+    return ctl.step(q, 0)
+
+
+def test_oracle_of_zeros_is_visionsafe_and_its_mean_enters_the_prediction() -> None:
+    cfg = default_cfg()
+    vs = _one_active_step(Controller(cfg, strategy="visionsafe"))
+    calls: list[tuple[np.ndarray, np.ndarray, float]] = []
+
+    def zeros(J: np.ndarray, U: np.ndarray, dt: float) -> np.ndarray:
+        calls.append((J, U, dt))
+        return np.zeros((U.shape[0], 2))
+
+    zo = _one_active_step(Controller(cfg, strategy="visionsafe", residual_oracle=zeros))
+    assert vs.status == zo.status == CycleStatus.OK  # type: ignore[attr-defined]
+    np.testing.assert_allclose(zo.qd, vs.qd, atol=1e-9)  # type: ignore[attr-defined]
+    J, U, dt = calls[0]
+    assert J.shape == (2, cfg.robot.n_joints) and U.shape == (cfg.controller.horizon_np, 6)
+    assert dt == cfg.controller.prediction_step_s
+    assert zo.sigma_s_px == 0.0  # type: ignore[attr-defined]
+
+    # A constant residual toward the FoV centre (-u): the plan needs less camera motion, and
+    # the one-step prediction carries the residual.
+    mu = np.array([-0.3, 0.0])
+    ctl = Controller(cfg, strategy="visionsafe",
+                     residual_oracle=lambda J, U, dt: np.tile(mu, (U.shape[0], 1)))
+    out = _one_active_step(ctl)
+    s0 = (np.array(out.s_px) - ctl.c_px) / ctl.f  # type: ignore[attr-defined]
+    s1 = s0 + ctl.params.loop_dt_s * (ctl._J_last @ out.qd + ctl.kf.s_dot + mu)  # type: ignore[attr-defined]
+    np.testing.assert_allclose(out.s_next_px, ctl.c_px + ctl.f * s1, atol=1e-9)  # type: ignore[attr-defined]
+    assert np.sum(out.qd**2) < np.sum(vs.qd**2)  # type: ignore[attr-defined]

@@ -40,7 +40,10 @@ def test_eval_json_stdout(tmp_path: Path) -> None:
     assert json.loads((out / "results.json").read_text()) == doc
     table = (out / "results.md").read_text()
     assert "| visionsafe_enhanced |" in table
-    for png in ("image_paths.png", "mac.png", "h_sigma.png"):
+    assert "gp_explained" in doc["strategies"]["visionsafe_enhanced"]
+    assert "gp_explained" not in doc["strategies"]["classical"]
+    assert "| gp_explained |" in table
+    for png in ("image_paths.png", "mac.png", "h_sigma.png", "gp_truth.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "eval paper-sim" in p.stderr  # the progress bar
 

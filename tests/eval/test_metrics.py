@@ -85,3 +85,49 @@ def test_est_rmse() -> None:
     true = np.zeros((4, 2))
     est = np.array([[3, 4], [0, 0], [NAN, NAN], [0, 5]], dtype=float)
     assert m.est_rmse(est, true, 5.0) == pytest.approx(math.sqrt(2 / 3))
+
+
+def test_gp_explained_known_numbers() -> None:
+    from lapctl.eval import metrics as mm
+
+    true = np.array([[1.0, 0.0], [0.0, 2.0], [np.nan, 1.0], [-1.0, 1.0]])
+    # MSE(true) over the 3 finite rows: (1 + 4 + 2) / 6; half the truth leaves a quarter.
+    assert mm.gp_explained(true, 0.5 * true) == pytest.approx(0.75)
+    assert mm.gp_explained(true, np.zeros((4, 2))) == pytest.approx(0.0)
+    assert mm.gp_explained(true, 2.0 * true) == pytest.approx(0.0)  # error as large as the truth
+    assert mm.gp_explained(true, -true) == pytest.approx(-3.0)
+    # The mask keeps rows 0 and 1: error (0.5, 0) and (0, 0) over power (1 + 4) / 4.
+    mean = np.array([[0.5, 0.0], [0.0, 2.0], [0.0, 0.0], [9.0, 9.0]])
+    assert mm.gp_explained(true, mean, [True, True, True, False]) == pytest.approx(
+        1 - (0.25 / 4) / (5 / 4)
+    )
+    assert np.isnan(mm.gp_explained(true, mean, [False] * 4))
+
+
+def test_gp_coverage_known_numbers() -> None:
+    from lapctl.eval import metrics as mm
+
+    true = np.zeros((4, 2))
+    mean = np.array([[0.5, 1.5], [2.5, 0.0], [1.0, -1.0], [3.0, 3.0]])
+    var = np.array([1.0, 1.0, 1.0, np.nan])  # the last row has no posterior: left out
+    assert mm.gp_coverage(true, mean, var, 1.0) == pytest.approx(4 / 6)  # 0.5, 0, 1, -1
+    assert mm.gp_coverage(true, mean, var, 2.0) == pytest.approx(5 / 6)
+    assert mm.gp_coverage(true, mean, var * 9.0, 1.0) == pytest.approx(1.0)
+    out = mm.gp_truth_metrics(true + 1.0, mean, var, [True, False, True, True])
+    assert out["gp_in_1sigma_active"] == pytest.approx(mm.gp_coverage(
+        true + 1.0, mean, var, 1.0, [True, False, True, True]
+    ))
+    assert out["true_residual_rms"] == pytest.approx(1.0)
+    # Without a GP record only the true residual's size is reported.
+    assert mm.gp_truth_metrics(true + 1.0, np.full((4, 2), np.nan), var, [True] * 4) == {
+        "true_residual_rms": pytest.approx(1.0)
+    }
+
+
+def test_gap_closed_numbers() -> None:
+    from lapctl.eval import metrics as mm
+
+    assert mm.gap_closed(0.08, 0.05, 0.02) == pytest.approx(0.5)
+    assert mm.gap_closed(0.08, 0.02, 0.02) == pytest.approx(1.0)
+    assert mm.gap_closed(0.08, 0.09, 0.02) == pytest.approx(-1 / 6)
+    assert np.isnan(mm.gap_closed(0.08, 0.05, 0.08))  # no gap to close

@@ -95,7 +95,9 @@ def test_parse_strategies() -> None:
         "fully_tracking",
         "visionsafe",
         "visionsafe_enhanced",
+        "oracle",
     ]
+    assert parse_strategies("oracle") == ["oracle"]
     assert parse_strategies("visionsafe, classical") == ["visionsafe", "classical"]
     with pytest.raises(ConfigError, match="unknown strategy"):
         parse_strategies("visionsafe,bogus")
