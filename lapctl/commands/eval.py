@@ -30,6 +30,58 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--jobs", type=int, default=min(2, os.cpu_count() or 1), help="worker processes"
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument(
+        "--sweep", action="store_true",
+        help="mismatch sweep: scale every systematic model error (see --scales), image noise on "
+        "and off; writes sweep.json, sweep.md, sweep.png",
+    )
+    p.add_argument("--scales", default="0,1,2,3", help="sweep: comma list of scales [0,1,2,3]")
+    p.add_argument(
+        "--noise", choices=("both", "on", "off"), default="both", help="sweep: image noise levels"
+    )
+
+
+def _run_sweep(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from lapctl.eval.sweep import SweepJob, run_sweep, sweep_markdown, write_sweep_plot
+
+    try:
+        scales = [float(x) for x in args.scales.split(",") if x.strip()]
+    except ValueError as e:
+        raise ConfigError(f"--scales must be a comma list of numbers: {e}") from None
+    if not scales or any(not (s >= 0.0) for s in scales):
+        raise ConfigError("--scales needs at least one scale, each >= 0")
+    noises = {"both": [True, False], "on": [True], "off": [False]}[args.noise]
+    strategies = parse_strategies(args.strategies)
+    scn = load_scenario(args.scenario)
+    if args.duration is not None:
+        scn = scenario_with(scn, duration_s=args.duration)
+    cfg = load_scenario_config(scn, args.config)
+    seeds = list(range(args.seed_start, args.seed_start + args.seeds))
+    total = len(strategies) * len(seeds) * (1 + len(scales) * len(noises))
+    bar = tqdm(total=total, desc=f"sweep {scn.name}", unit="run", file=sys.stderr)
+
+    def done(job: SweepJob) -> None:
+        bar.set_postfix_str(
+            f"{job.strategy} seed {job.seed} " + ("nominal" if job.nominal else f"x{job.scale:g}")
+        )
+        bar.update(1)
+
+    try:
+        res = run_sweep(cfg, scn, strategies, seeds, scales, noises, max(1, args.jobs), done)
+    finally:
+        bar.close()
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    doc = results_json(res.summary())
+    (out / "sweep.json").write_text(doc + "\n", encoding="utf-8")
+    md = sweep_markdown(res)
+    (out / "sweep.md").write_text(md, encoding="utf-8")
+    if not args.no_plots:
+        write_sweep_plot(res, out)
+    sys.stdout.write((doc if args.json else md) + "\n")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--seeds must be at least 1")
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration must be positive")
+    if args.sweep:
+        return _run_sweep(args)
     strategies = parse_strategies(args.strategies)
     scn = load_scenario(args.scenario)
     if args.duration is not None:

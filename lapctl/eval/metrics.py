@@ -95,16 +95,20 @@ def out_of_view_events(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) 
     return int(np.sum(ins[:-1] & ~ins[1:]))
 
 
-def pred_rmse(s_pred_px: ArrayLike, s_true_px: ArrayLike, radius_px: float) -> float:
-    """RMS one-step prediction error [r]: row k of ``s_pred`` predicts row k + 1 of ``s_true``.
+def pred_rmse(
+    s_pred_px: ArrayLike, s_true_px: ArrayLike, radius_px: float, steps: int = 1
+) -> float:
+    """RMS prediction error [r]: row k of ``s_pred`` predicts row k + ``steps`` of ``s_true``
+    (1: the one-step prediction; the horizon's length: the plan's end point).
 
     Rows where the controller made no prediction (NaN) are left out.
     """
     p, t = _points(s_pred_px), _points(s_true_px)
-    k = min(p.shape[0], t.shape[0]) - 1
+    steps = max(int(steps), 1)
+    k = min(p.shape[0], t.shape[0]) - steps
     if k < 1:
         return float("nan")
-    e = np.linalg.norm(p[:k] - t[1 : k + 1], axis=1) / radius_px
+    e = np.linalg.norm(p[:k] - t[steps : k + steps], axis=1) / radius_px
     e = e[np.isfinite(e)]
     return float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
 

@@ -82,6 +82,7 @@ class Trace:
     true_residual: Array = field(default_factory=lambda: np.zeros((0, 2)))
     gp_mean: Array = field(default_factory=lambda: np.zeros((0, 2)))
     gp_var: Array = field(default_factory=lambda: np.zeros(0))
+    s_horizon_px: Array = field(default_factory=lambda: np.zeros((0, 2)))
 
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[Array, Array] | None:
@@ -142,6 +143,7 @@ def run_closed_loop(
         true_residual=nan2.copy(),
         gp_mean=nan2.copy(),
         gp_var=np.full(K, np.nan),
+        s_horizon_px=nan2.copy(),
     )
     with_gp = ctrl.preset.gp and oracle is None
     last_target: tuple[str, str] | None = None
@@ -164,6 +166,8 @@ def run_closed_loop(
             tr.s_est_px[k] = out.s_px
         if out.s_next_px is not None:
             tr.s_pred_px[k] = out.s_next_px
+        if out.s_horizon_px is not None:
+            tr.s_horizon_px[k] = out.s_horizon_px
         tr.qd_rad_s[k] = qd
         tr.camera_m[k] = obs.camera_position_m
         tr.h_px2[k] = out.h_px2
@@ -198,6 +202,10 @@ def run_metrics(
         "path_length_m": m.path_length(disturbed.camera_m),
         "out_of_view_events": float(m.out_of_view_events(s, c, r)),
         "pred_rmse": m.pred_rmse(disturbed.s_pred_px, s, r),
+        "horizon_pred_rmse": m.pred_rmse(
+            disturbed.s_horizon_px, s, r,
+            steps=round(cfg.controller.horizon_np * cfg.controller.prediction_step_s / disturbed.dt_s),
+        ),
         "pred_disp_rmse": m.pred_disp_rmse(disturbed.s_pred_px, disturbed.s_est_px, s, r),
         "est_rmse": m.est_rmse(disturbed.s_est_px, s, r),
         "active_share": float(np.mean(disturbed.active)),

@@ -38,7 +38,7 @@ Array = NDArray[np.float64]
 
 GRAVITY_IN_BASE_M_S2 = np.array([0.0, 0.0, -9.81])
 # Fixed stream numbers: adding a stream must not renumber the others.
-STREAMS = {"dh": 0, "process": 1, "image": 2, "dropout": 3, "instrument": 4}
+STREAMS = {"dh": 0, "process": 1, "image": 2, "dropout": 3, "instrument": 4, "hand_eye": 5}
 _EPS_S = 1e-9
 
 
@@ -56,6 +56,12 @@ def effective_disturbances(d: Disturbances, nominal: bool) -> Disturbances:
         for name in type(d).model_fields
     }
     return d.model_copy(update=off)
+
+
+def _axis_angle(axis: Array, angle_rad: float) -> Array:
+    """Rotation matrix of ``angle_rad`` about the unit ``axis`` (Rodrigues)."""
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    return np.asarray(np.eye(3) + math.sin(angle_rad) * K + (1.0 - math.cos(angle_rad)) * (K @ K))
 
 
 def friction_velocity(qd: Array, coulomb_rad_s: float, viscous_ratio: float) -> Array:
@@ -115,6 +121,18 @@ class SimPlant:
         if d.dh_perturbation.enabled and d.dh_perturbation.rel > 0.0:
             arm = arm.perturbed(d.dh_perturbation.rel, stream_rng(self.seed, "dh"))
         self.true_model = EyeInHand.from_config(cfg, arm)
+        he = d.hand_eye
+        if he.enabled and (he.rotation_deg > 0.0 or he.translation_m > 0.0):
+            rng_he = stream_rng(self.seed, "hand_eye")
+            axis, shift = rng_he.normal(size=3), rng_he.normal(size=3)
+            R_err = _axis_angle(axis / np.linalg.norm(axis), math.radians(he.rotation_deg))
+            T_err = np.eye(4)
+            T_err[:3, :3] = R_err
+            T_err[:3, 3] = he.translation_m * shift / np.linalg.norm(shift)
+            self.true_model = EyeInHand(
+                arm, self.true_model.T_camera_in_flange @ T_err, self.true_model.camera
+            )
+        self._depth_scale = 1.0 + (d.depth_bias.rel if d.depth_bias.enabled else 0.0)
         self.n: int = arm.n
         self._q_min = np.asarray(cfg.robot.q_min_rad, dtype=float)
         self._q_max = np.asarray(cfg.robot.q_max_rad, dtype=float)
@@ -424,7 +442,7 @@ class SimPlant:
                     id=tool,
                     u_px=float(s[0] + noise[0]),
                     v_px=float(s[1] + noise[1]),
-                    depth_m=float(p_cam[2]),
+                    depth_m=float(p_cam[2]) * self._depth_scale,
                     conf=1.0,
                 )
             )

@@ -233,6 +233,23 @@ class Dropouts(Strict):
     burst_frames: Annotated[int, Field(ge=1)] = 3
 
 
+class HandEyeError(Strict):
+    """The true camera sits off the calibrated ``camera_in_flange``: rotated by ``rotation_deg``
+    about a random axis and shifted by ``translation_m`` in a random direction (one draw per
+    seed). Off by default (the shipped scenarios have none); ``lapctl eval --sweep`` sizes it."""
+
+    enabled: bool = False
+    rotation_deg: NonNegFloat = 2.0
+    translation_m: NonNegFloat = 0.003
+
+
+class DepthBias(Strict):
+    """Keypoint depths as reported are ``(1 + rel) d_true`` (a stereo scale error). Off by default."""
+
+    enabled: bool = False
+    rel: float = 0.10
+
+
 class Disturbances(Strict):
     """Every plant disturbance, each switchable and sized (all off in the nominal twin)."""
 
@@ -244,6 +261,8 @@ class Disturbances(Strict):
     image_noise: ImageNoise = ImageNoise()
     latency: Latency = Latency()
     dropouts: Dropouts = Dropouts()
+    hand_eye: HandEyeError = HandEyeError()
+    depth_bias: DepthBias = DepthBias()
 
 
 class SensorSpec(Strict):

@@ -59,6 +59,8 @@ def test_pred_rmse_pairs_row_k_with_k_plus_1() -> None:
     # errors: |(1,0) - (1,0)| = 0, |(2,0) - (5,0)| = 3, the NaN prediction is skipped.
     assert m.pred_rmse(pred, true, 1.0) == pytest.approx(math.sqrt(4.5))
     assert m.pred_rmse(pred, true, 3.0) == pytest.approx(math.sqrt(4.5) / 3)
+    # Two steps ahead: row 0 predicts row 2, |(1,0) - (5,0)| = 4.
+    assert m.pred_rmse(pred, true, 1.0, steps=2) == pytest.approx(4.0)
 
 
 def test_mean_std() -> None:

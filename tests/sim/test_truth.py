@@ -110,3 +110,22 @@ def test_oracle_residual_is_true_motion_minus_the_given_jacobian(cfg: LapctlConf
     a = plant.oracle_residual(J_f, U[None, :], DT)
     b = plant.oracle_residual(np.zeros((2, 6)), U[None, :], DT)
     np.testing.assert_allclose(a[0], b[0] - J_f @ U, atol=1e-15)
+
+
+def test_hand_eye_error_and_depth_bias_sizes(cfg: LapctlConfig) -> None:
+    scn = make_scenario({
+        "hand_eye": {"rotation_deg": 3.0, "translation_m": 0.004}, "depth_bias": {"rel": 0.15},
+    })
+    plant = SimPlant(cfg, scn, seed=2)
+    T_nom = plant.nominal_model.T_camera_in_flange
+    T_true = plant.true_model.T_camera_in_flange
+    E = np.linalg.inv(T_nom) @ T_true
+    angle = np.degrees(np.arccos(np.clip((np.trace(E[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    assert angle == pytest.approx(3.0, abs=1e-9)
+    assert np.linalg.norm(E[:3, 3]) == pytest.approx(0.004, abs=1e-12)
+    obs = plant.observe()
+    assert obs.keypoints is not None and obs.true_depth_m is not None
+    assert obs.keypoints.points[0].depth_m == pytest.approx(1.15 * obs.true_depth_m)
+    # Off by default: the shipped scenarios keep the calibrated camera and true depths.
+    plain = SimPlant(cfg, make_scenario(), seed=2)
+    np.testing.assert_array_equal(plain.true_model.T_camera_in_flange, T_nom)
