@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -39,6 +40,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--noise", choices=("both", "on", "off"), default="both", help="sweep: image noise levels"
     )
+    p.add_argument("--view", action="store_true",
+                   help="stream each run live to Foxglove ([view] listen; runs in real time, "
+                        "one at a time: pick one strategy and seed)")
+    p.add_argument("--record", action="store_true",
+                   help="write one MCAP per run with the view's channels to OUT/recordings/")
 
 
 def _run_sweep(args: argparse.Namespace) -> int:
@@ -108,8 +114,19 @@ def run(args: argparse.Namespace) -> int:
         bar.set_postfix_str(f"{job.strategy} seed {job.seed}{' nominal' if job.nominal else ''}")
         bar.update(1)
 
+    view = None
+    if args.view or args.record:
+        from lapctl.view.evalview import EvalView
+
+        view = EvalView(cfg, live=args.view,
+                        record_dir=(args.out / "recordings") if args.record else None)
     try:
-        res = evaluate(cfg, scn, strategies, seeds, jobs=max(1, args.jobs), on_done=done)
+        with view if view is not None else contextlib.nullcontext():
+            if view is not None and view.url:
+                bar.write(f"live view: open in Foxglove {view.url} "
+                          "(layout: deploy/foxglove-layout.json)")
+            res = evaluate(cfg, scn, strategies, seeds, jobs=max(1, args.jobs), on_done=done,
+                           observe=None if view is None else view.observe)
     finally:
         bar.close()
     summary = res.summary()
@@ -130,4 +147,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(md)
         print(f"wrote {out}/results.json, results.md" + ("" if args.no_plots else " and plots"))
+        if view is not None and view.files:
+            print(f"wrote {len(view.files)} MCAP recordings to {out}/recordings/ "
+                  "(open in Foxglove with deploy/foxglove-layout.json)")
     return 0

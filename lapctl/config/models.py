@@ -296,6 +296,65 @@ class RecorderConfig(Strict):
     flush_interval_s: PositiveFloat = 0.5
 
 
+class ViewConfig(Strict):
+    """The live view (lapctl/view, docs/view.md): a read-only Foxglove WebSocket server.
+
+    ``listen`` is ``host:port``; a host other than loopback needs ``[zenoh.tls]`` (the server
+    then serves ``wss://`` with that certificate) or the configuration is refused.
+    """
+
+    enabled: bool = False
+    listen: str = "127.0.0.1:8765"
+    # Messages per channel per second (the scene, the plots); never more than the loop's rate.
+    rate_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 30.0
+    # How much of the executed image path the scene draws [s].
+    trail_s: Annotated[float, Field(gt=0.0, le=60.0)] = 3.0
+    # Write the view's channels into the flight recorder's files too (when it is enabled).
+    record: bool = True
+
+    @field_validator("listen")
+    @classmethod
+    def _check_listen(cls, v: str) -> str:
+        host, port = split_host_port(v)
+        if not 0 <= port <= 65535:
+            raise ValueError(f"port {port} out of range")
+        if not host:
+            raise ValueError("listen needs a host, e.g. 127.0.0.1:8765")
+        return v
+
+    @property
+    def host(self) -> str:
+        return split_host_port(self.listen)[0]
+
+    @property
+    def port(self) -> int:
+        return split_host_port(self.listen)[1]
+
+    @property
+    def loopback(self) -> bool:
+        return is_loopback_host(self.host)
+
+
+def split_host_port(text: str) -> tuple[str, int]:
+    """``"host:port"`` (IPv6 in brackets: ``"[::1]:8765"``) as ``(host, port)``."""
+    host, sep, port = text.strip().rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"{text!r} is not host:port")
+    return host.strip("[]"), int(port)
+
+
+def is_loopback_host(host: str) -> bool:
+    """True for ``localhost`` and loopback addresses (127.0.0.0/8, ::1)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 class SimConfig(Strict):
     """Closed-loop simulation: the scenario to run and its seed."""
 
@@ -319,6 +378,7 @@ class LapctlConfig(Strict):
     adapter: AdapterConfig | None = None
     recorder: RecorderConfig = RecorderConfig()
     sim: SimConfig = SimConfig()
+    view: ViewConfig = ViewConfig()
 
     @model_validator(mode="after")
     def _check(self) -> LapctlConfig:
@@ -330,6 +390,10 @@ class LapctlConfig(Strict):
             raise ValueError("controller.prediction_step_s is shorter than half a loop period")
         if not math.isfinite(self.fov.radius_px):
             raise ValueError("fov.radius_px must be finite")
+        if not self.view.loopback and self.zenoh.tls is None:
+            raise ValueError(
+                f"view.listen {self.view.listen!r} is not loopback: it needs [zenoh.tls] "
+                "(the view then serves wss:// with that certificate)")
         return self
 
     @property

@@ -21,7 +21,7 @@ from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.vpc.build import build_qp
 from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
-from lapctl.vpc.problem import VpcInputs, VpcParams
+from lapctl.vpc.problem import QP, VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
@@ -70,6 +70,17 @@ def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
         cbf_form=c.cbf_form,
         polygon_sides=c.cbf_polygon_sides,
     )
+
+
+def _rows_active(qp: QP, x: Array, block: str, tol: float = 1e-6) -> bool:
+    """Whether a row of ``block`` of ``qp`` is at one of its bounds at ``x`` (relative ``tol``)."""
+    rows = qp.rows.get(block)
+    if rows is None:
+        return False
+    ax = qp.A[rows] @ x
+    lo, hi = qp.l[rows], qp.u[rows]
+    scale = tol * (1.0 + np.abs(ax))
+    return bool(np.any(ax >= hi - scale) or np.any(ax <= lo + scale))
 
 
 class Controller:
@@ -335,6 +346,12 @@ class Controller:
                 x.s0 + p.dt_s * (p.Np * x.drift + (np.sum(mu, axis=0) if self._uses_mu else 0.0))
             )
             common["s_horizon_px"] = (float(end[0]), float(end[1]))
+            free = np.empty((p.Np + 1, 2))
+            free[0] = x.s0
+            free[1:] = predict_free(x.s0, x.drift, mu if self._uses_mu else np.zeros_like(mu),
+                                    p.dt_s)
+            common["plan_px"] = self.c_px + self.f * free
+            common["plan_sigma_px"] = self.f * sigma
             t_end = time.perf_counter_ns()
             return CycleOutput(
                 qd=zero, status=CycleStatus.INACTIVE, active=False,
@@ -373,12 +390,18 @@ class Controller:
         gap = self._cbf_gap(x, mu, sigma, u0, s_bar)
         self._u_commanded = u0.copy()
         common["s_next_px"] = self._next_px(x, mu, u0)
-        end = self.c_px + self.f * (qp.S0[-1] + qp.Gamma[-2:] @ self._U)
-        common["s_horizon_px"] = (float(end[0]), float(end[1]))
+        plan = np.empty((p.Np + 1, 2))
+        plan[0] = x.s0
+        plan[1:] = qp.S0 + (qp.Gamma @ self._U).reshape(p.Np, 2)
+        plan = self.c_px + self.f * plan
+        common["s_horizon_px"] = (float(plan[-1, 0]), float(plan[-1, 1]))
+        common["plan_px"] = plan
+        common["plan_sigma_px"] = self.f * sigma
         stage["total"] = (time.perf_counter_ns() - t0) / 1e3
         return CycleOutput(
             qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,
-            solve_us=solve_us, active=True, stage_us=stage, **common,  # type: ignore[arg-type]
+            solve_us=solve_us, active=True, stage_us=stage, cbf_active=_rows_active(qp, xs, "cbf"),
+            **common,  # type: ignore[arg-type]
         )
 
     # ------------------------------------------------------------------ pieces

@@ -65,6 +65,13 @@ class CycleOutput:
     # EQpred at the end of the horizon (Np prediction steps ahead) with the planned inputs:
     # the "replanned" trajectory's end that the executed one is compared with.
     s_horizon_px: tuple[float, float] | None = None
+    # The whole predicted path (EQpred, Np + 1 points from the current estimate) [px], (Np + 1, 2),
+    # and its image standard deviation per step (EQcov) [px], (Np + 1,): the planned path and
+    # its uncertainty tube that the live view draws. None when nothing was predicted.
+    plan_px: Array | None = None
+    plan_sigma_px: Array | None = None
+    # A CBF row of the QP (EQ114 / EQcbc_sigma) is active at the solution (within 1e-6).
+    cbf_active: bool = False
     h_px2: float = float("nan")
     sigma_s_px: float = 0.0
     slack: float = 0.0

@@ -140,6 +140,7 @@ class Daemon:
         enable_wait_s: float = 5.0,
         on_status: Callable[[dict[str, Any]], None] | None = None,
         clock: FixedRateClock | None = None,
+        view: Any = None,
     ) -> None:
         self.cfg = cfg
         self.session = session
@@ -239,6 +240,13 @@ class Daemon:
 
             self._rec_mod = rec_mod
 
+        # The live view (lapctl/view): a snapshot at its rate, published on its own thread.
+        self.view: Any = view
+        if view is None and (cfg.view.enabled or (cfg.view.record and cfg.recorder.enabled)):
+            from lapctl.view import ViewServer
+
+            self.view = ViewServer(cfg, recorder=self.recorder)
+
     # ------------------------------------------------------------------ lifecycle
 
     def request_stop(self) -> None:
@@ -277,6 +285,8 @@ class Daemon:
         self._token = s.liveliness().declare_token(self.keys.alive("controller"))
         self._alive_sub = s.liveliness().declare_subscriber(
             self.keys.alive_all, ring(64), history=True)
+        if self.view is not None:
+            self.view.start()
         self.adapter.configure()
         self.adapter.activate()
         self._started = True
@@ -337,6 +347,8 @@ class Daemon:
         except Exception as e:
             _log.error("adapter close failed: %s", e)
         self.stall.stop()
+        if self.view is not None:
+            self.view.stop()  # never raises; before the recorder closes: its last messages
         if self.recorder is not None:
             try:
                 self.recorder.close()
@@ -372,6 +384,20 @@ class Daemon:
             self.notifier.watchdog()
         if self.recorder is not None and self._stepped:
             self._record_cycle(tick, now_ns, dt)
+        if self.view is not None and self._stepped:
+            self._offer_view(tick, now_ns, dt)
+
+    def _offer_view(self, tick: Tick, now_ns: int, dt_ns: int) -> None:
+        out = self.last_output
+        feed = self.view.feed
+        if out is None or not feed.due(now_ns):
+            return
+        try:
+            feed.put(now_ns, tick.index, out, self.mb_keypoints.latest, self._last_cmd,
+                     self.supervisor.state.value, self.controller.strategy, dt_ns * 1e-3,
+                     tick.period_error_ns * 1e-3)
+        except Exception as e:
+            self._ratelog.log(logging.ERROR, "view", f"view snapshot failed: {e!r}")
 
     def _cycle(self, tick: Tick, now_ns: int, t0: int) -> None:
         sv = self.supervisor
@@ -611,6 +637,11 @@ class Daemon:
     # ------------------------------------------------------------------ status
 
     def _on_transition(self, t: Transition) -> None:
+        if self.view is not None:
+            level = "error" if t.new in (_S.FAULT, _S.ESTOP) else (
+                "warning" if t.new is _S.HOLD else "info")
+            text = f"{t.old.value} -> {t.new.value} ({t.reason.value})"
+            self.view.feed.event(t.stamp_ns, level, text + (f": {t.detail}" if t.detail else ""))
         if self.recorder is not None:
             msg = self._rec_mod.state_message(
                 self.counters["cycles"], t.old.value, t.new.value, t.reason.value,
@@ -796,6 +827,8 @@ class Daemon:
             "inputs": self._input_snapshots(),
             "filter": dict(self.filter.counters),
         }
+        if self.view is not None:
+            out["view"] = self.view.summary()
         return out
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,13 +18,17 @@ from numpy.typing import NDArray
 
 from lapctl.config.models import STRATEGIES, LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.controller.types import CycleStatus
+from lapctl.controller.types import CycleOutput, CycleStatus, KeypointFrame
 from lapctl.eval import metrics as m
 from lapctl.exceptions import ConfigError
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
 
 Array = NDArray[np.float64]
+
+Observer = Callable[[int, int, CycleOutput, KeypointFrame | None, Array], None]
+"""Called after each cycle: ``(cycle, now_ns, out, latest keypoints, command [rad/s])``."""
+ObserverRun = AbstractContextManager[Observer]
 
 _STATUS_CODES = {s: i for i, s in enumerate(CycleStatus)}
 #: Evaluation-only variants: name -> the preset it runs. ``oracle``: VisionSafe whose prediction
@@ -103,6 +108,7 @@ def run_closed_loop(
     seed: int,
     nominal: bool = False,
     feed_qd: bool = True,
+    observer: Observer | None = None,
 ) -> Trace:
     """One closed-loop run of ``strategy`` on ``scenario`` (disturbed, or the nominal twin).
 
@@ -110,7 +116,8 @@ def run_closed_loop(
     target (``on_target``), ``step`` with the reported joint positions (and velocities, unless
     ``feed_qd`` is False), ``note_applied`` the command, then advance the plant by one loop
     period with it. The controller runs under :func:`lockstep_config` (no wall-clock budget), so
-    a run is a function of the seed.
+    a run is a function of the seed. ``observer`` (the live view of ``lapctl eval --view``) is
+    called after each cycle with ``(cycle, now_ns, out, latest keypoints, command)``.
     """
     plant = SimPlant(cfg, scenario, seed, nominal=nominal)
     oracle = plant.oracle_residual if strategy in EVAL_VARIANTS else None
@@ -147,6 +154,7 @@ def run_closed_loop(
     )
     with_gp = ctrl.preset.gp and oracle is None
     last_target: tuple[str, str] | None = None
+    last_kp = None
     for k in range(K):
         obs = plant.observe()
         now_ns = round(k * dt * 1e9)
@@ -158,6 +166,9 @@ def run_closed_loop(
         out = ctrl.step(obs.q_rad, now_ns, qd_meas=obs.qd_rad_s if feed_qd else None)
         qd = np.asarray(out.qd, dtype=float)
         ctrl.note_applied(qd, now_ns)
+        if observer is not None:
+            last_kp = obs.keypoints if obs.keypoints is not None else last_kp
+            observer(k, now_ns, out, last_kp, qd)
         if obs.true_s_px is not None:
             tr.s_true_px[k] = obs.true_s_px
         for tool, s in obs.true_tips_px.items():
@@ -249,9 +260,13 @@ class Job:
     nominal: bool
 
 
-def _run_job(args: tuple[LapctlConfig, Scenario, Job]) -> Trace:
+def _run_job(args: tuple[LapctlConfig, Scenario, Job],
+             observe: Callable[[Job], ObserverRun] | None = None) -> Trace:
     cfg, scn, job = args
-    return run_closed_loop(cfg, scn, job.strategy, job.seed, job.nominal)
+    if observe is None:
+        return run_closed_loop(cfg, scn, job.strategy, job.seed, job.nominal)
+    with observe(job) as obs:
+        return run_closed_loop(cfg, scn, job.strategy, job.seed, job.nominal, observer=obs)
 
 
 @dataclass
@@ -295,11 +310,16 @@ def evaluate(
     seeds: Sequence[int],
     jobs: int = 1,
     on_done: Callable[[Job], None] | None = None,
+    observe: Callable[[Job], ObserverRun] | None = None,
 ) -> EvalResult:
     """Run every (strategy, seed) on the disturbed plant and its nominal twin; collect metrics.
 
     ``jobs`` > 1 runs them in that many worker processes. ``on_done`` is called per finished run.
+    ``observe(job)`` (the live view, in this process: ``jobs`` is then 1) gives a context
+    manager whose value observes the run's cycles.
     """
+    if observe is not None:
+        jobs = 1
     todo = [Job(s, seed, nom) for s in strategies for seed in seeds for nom in (False, True)]
     traces: dict[tuple[str, int, bool], Trace] = {}
     payload = [(cfg, scenario, j) for j in todo]
@@ -312,7 +332,7 @@ def evaluate(
                     on_done(job)
     else:
         for p in payload:
-            tr = _run_job(p)
+            tr = _run_job(p, observe)
             job = p[2]
             traces[(job.strategy, job.seed, job.nominal)] = tr
             if on_done:

@@ -8,7 +8,7 @@ from lapctl.recorder.reader import (
     read_recordings,
     recording_files,
 )
-from lapctl.recorder.recorder import Recorder, RecorderStats
+from lapctl.recorder.recorder import ChannelSpec, Recorder, RecorderStats
 from lapctl.recorder.records import (
     command_message,
     cycle_message,
@@ -23,6 +23,7 @@ __all__ = [
     "CH_IN_PREFIX",
     "CH_RECORDER",
     "CH_STATE",
+    "ChannelSpec",
     "Recorder",
     "RecorderStats",
     "RecordingError",

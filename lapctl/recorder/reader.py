@@ -76,6 +76,7 @@ def read_recording(
             raise RecordingError(f"{path} is not an MCAP file")
         f.seek(0, io.SEEK_SET)
         topics: dict[int, str] = {}
+        other: set[int] = set()
         reader = StreamReader(f, validate_crcs=True, record_size_limit=_RECORD_LIMIT)
         records = reader.records
         footer = False
@@ -93,7 +94,11 @@ def read_recording(
                 break
             if isinstance(rec, Channel):
                 topics[rec.id] = rec.topic
+                if rec.message_encoding != "json":
+                    other.add(rec.id)  # the live view's protobuf channels: not ours to decode
             elif isinstance(rec, Message):
+                if rec.channel_id in other:
+                    continue
                 topic = topics.get(rec.channel_id)
                 if topic is None:
                     info.undecodable += 1

@@ -66,6 +66,17 @@ def _open_exclusive(path: Path) -> BinaryIO:
 
 
 @dataclass(frozen=True)
+class ChannelSpec:
+    """A channel of pre-encoded messages: its topic, schema and message encoding (MCAP terms)."""
+
+    topic: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+    message_encoding: str
+
+
+@dataclass(frozen=True)
 class RecorderStats:
     """Counters of a :class:`Recorder`; ``accepted == written + unflushed + lost_io + queued``.
 
@@ -135,6 +146,7 @@ class Recorder:
         self._w: Writer | None = None
         self._path: Path | None = None
         self._channels: dict[str, int] = {}
+        self._specs: dict[str, ChannelSpec] = {}
         self._dirty = False
         self._retry_at = 0.0
         self._thread: threading.Thread | None = None
@@ -154,8 +166,10 @@ class Recorder:
 
     # ------------------------------------------------------------------ loop side
 
-    def record(self, channel: str, stamp_ns: int, msg: Mapping[str, Any]) -> None:
+    def record(self, channel: str, stamp_ns: int, msg: Mapping[str, Any] | bytes) -> None:
         """Queue ``msg`` on ``channel`` at ``stamp_ns`` (ns, the daemon's clock); never blocks.
+
+        ``bytes`` are an already encoded message of a channel declared with :meth:`add_channel`.
 
         ``msg`` is encoded later on the writer thread: do not mutate it after the call (the
         builders in :mod:`lapctl.recorder.records` return fresh plain dicts). A full queue or a
@@ -171,6 +185,11 @@ class Recorder:
             self._accepted += 1
         except Exception:
             self._dropped += 1
+
+    def add_channel(self, spec: ChannelSpec) -> None:
+        """Declare a channel whose messages arrive already encoded (bytes to :meth:`record`),
+        with its own schema (the live view's Foxglove channels). Call before recording on it."""
+        self._specs = {**self._specs, spec.topic: spec}
 
     def stats(self) -> RecorderStats:
         """A snapshot of the counters (cheap; safe from any thread)."""
@@ -282,9 +301,16 @@ class Recorder:
     def _channel_id(self, w: Writer, channel: str) -> int:
         cid = self._channels.get(channel)
         if cid is None:
-            name, schema = schema_for(channel)
-            sid = w.register_schema(name=name, encoding="jsonschema", data=schema)
-            cid = w.register_channel(topic=channel, message_encoding="json", schema_id=sid)
+            spec = self._specs.get(channel)
+            if spec is not None:
+                sid = w.register_schema(name=spec.schema_name, encoding=spec.schema_encoding,
+                                        data=spec.schema_data)
+                cid = w.register_channel(topic=channel, message_encoding=spec.message_encoding,
+                                         schema_id=sid)
+            else:
+                name, schema = schema_for(channel)
+                sid = w.register_schema(name=name, encoding="jsonschema", data=schema)
+                cid = w.register_channel(topic=channel, message_encoding="json", schema_id=sid)
             self._channels[channel] = cid
         return cid
 
@@ -301,13 +327,16 @@ class Recorder:
         if w is None:
             return False
         try:
-            if not isinstance(msg, Mapping):
-                msg = {"value": msg}
-            data = encode(msg)
             log_time = _clamp(stamp_ns, _U64, 0)
             self._last_log_time = max(self._last_log_time, log_time)
-            publish_time = _clamp(msg.get("stamp_ns"), _U64, log_time)
-            seq = _clamp(msg.get("seq"), _U32, 0)
+            if isinstance(msg, bytes):  # pre-encoded, on a channel from add_channel
+                data, publish_time, seq = msg, log_time, 0
+            else:
+                if not isinstance(msg, Mapping):
+                    msg = {"value": msg}
+                data = encode(msg)
+                publish_time = _clamp(msg.get("stamp_ns"), _U64, log_time)
+                seq = _clamp(msg.get("seq"), _U32, 0)
             cid = self._channel_id(w, str(channel))
             w.add_message(cid, log_time=log_time, data=data, publish_time=publish_time,
                           sequence=seq)

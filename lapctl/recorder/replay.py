@@ -71,6 +71,9 @@ def _cycle_index(msg: Any) -> int | None:
     return None
 
 
+_TICK_CHANNELS = frozenset((CH_COMMAND, CH_CYCLE, CH_STATE, "ctl"))
+
+
 def ticks(records: Iterable[Record]) -> Iterator[Tick]:
     """Group recorded messages into ticks (see the module docstring for the order).
 
@@ -81,6 +84,10 @@ def ticks(records: Iterable[Record]) -> Iterator[Tick]:
     cur = Tick(None)
     waiting = False  # cur has its command: the next record may be its cycle
     for ch, stamp, msg in records:
+        if not (ch in _TICK_CHANNELS or ch.startswith(CH_IN_PREFIX)):
+            # Written from other threads (the live view's channels, the recorder's stats), so
+            # they may fall between a command and its cycle: not part of any tick.
+            continue
         if waiting:
             waiting = False
             if ch == CH_CYCLE and _cycle_index(msg) == cur.index:

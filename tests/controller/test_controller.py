@@ -221,3 +221,56 @@ def test_oracle_of_zeros_is_visionsafe_and_its_mean_enters_the_prediction() -> N
     s1 = s0 + ctl.params.loop_dt_s * (ctl._J_last @ out.qd + ctl.kf.s_dot + mu)  # type: ignore[attr-defined]
     np.testing.assert_allclose(out.s_next_px, ctl.c_px + ctl.f * s1, atol=1e-9)  # type: ignore[attr-defined]
     assert np.sum(out.qd**2) < np.sum(vs.qd**2)  # type: ignore[attr-defined]
+
+
+def test_plan_is_the_rollout_of_the_plan_at_every_step_with_its_sigma() -> None:
+    # The view draws CycleOutput.plan_px: every point must be the rollout of the planned inputs
+    # (EQpred), computed here independently step by step; plan_sigma_px[1] is sigma_s.
+    cfg = default_cfg()
+    ctl = Controller(cfg, strategy="visionsafe_enhanced")
+    q = np.array(cfg.robot.q_home_rad)
+    ctl.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 1250.0, 760.0, 0.08),)), 0)
+    out = ctl.step(q, 0)
+    assert out.status == CycleStatus.OK
+    assert out.plan_px is not None and out.plan_sigma_px is not None
+    p = ctl.params
+    assert out.plan_px.shape == (p.Np + 1, 2) and out.plan_sigma_px.shape == (p.Np + 1,)
+    U = ctl._U.reshape(p.Nc, p.n)
+    mu = ctl._mu_prev
+    s = (np.array(out.s_px) - ctl.c_px) / ctl.f
+    np.testing.assert_allclose(out.plan_px[0], out.s_px, atol=1e-9)
+    for i in range(p.Np):
+        s = s + p.dt_s * (ctl._J_last @ U[min(i, p.Nc - 1)] + ctl.kf.s_dot + mu[i])
+        np.testing.assert_allclose(out.plan_px[i + 1], ctl.c_px + ctl.f * s, atol=1e-8)
+    np.testing.assert_allclose(out.plan_px[-1], out.s_horizon_px, atol=1e-12)
+    assert out.plan_sigma_px[1] == pytest.approx(out.sigma_s_px)
+    assert np.all(np.diff(out.plan_sigma_px) >= -1e-12)  # the tube widens along the horizon
+
+
+def test_inactive_plan_is_the_free_motion() -> None:
+    res = run_loop("visionsafe_enhanced", (0.0, 0.0, 0.0), duration_s=0.3,
+                   start_cam_m=(0.006, -0.004, 0.08))
+    outs = [o for o in res["out"] if o.status == CycleStatus.INACTIVE]  # type: ignore[attr-defined]
+    assert outs and all(o.plan_px is not None and not o.cbf_active for o in outs)
+    o = outs[-1]
+    np.testing.assert_allclose(o.plan_px[0], o.s_px, atol=1e-9)
+    np.testing.assert_allclose(o.plan_px[-1], o.s_horizon_px, atol=1e-9)
+
+
+def test_cbf_active_flags_a_binding_barrier_row() -> None:
+    from lapctl.controller.controller import _rows_active
+    from lapctl.vpc.problem import QP
+
+    z = np.zeros(2)
+    qp = QP(P=np.eye(2), c=z, A=np.array([[1.0, 0.0], [0.0, 1.0]]), l=np.array([-np.inf, -1.0]),
+            u=np.array([1.0, 1.0]), lb=z - 9, ub=z + 9, S0=np.zeros((1, 2)),
+            Gamma=np.zeros((2, 2)), rows={"cbf": slice(0, 1)})
+    assert _rows_active(qp, np.array([1.0, 0.0]), "cbf")
+    assert not _rows_active(qp, np.array([0.5, 1.0]), "cbf")  # row 1 binds but is not a CBF row
+    assert not _rows_active(qp, np.array([0.5, 0.0]), "chance")
+    # In closed loop: an instrument escaping fast makes the barrier bind; classical has none.
+    esc = run_loop("visionsafe_enhanced", (1.0, 0.0, 0.0), duration_s=0.5, move_s=0.5,
+                   start_cam_m=(0.02, 0.0, 0.08))
+    assert any(o.cbf_active for o in esc["out"])  # type: ignore[attr-defined]
+    cl = run_loop("classical", (0.02, 0.0, 0.0), duration_s=0.5)
+    assert not any(o.cbf_active for o in cl["out"])  # type: ignore[attr-defined]

@@ -45,6 +45,11 @@ def test_ticks_pair_commands_and_cycles_by_index() -> None:
         (None, ["in/joint_state"], False, False),
     ]
     assert got[1].command_stamp_ns == 2
+    # A message of another thread's channel (the live view) between a command and its cycle
+    # does not split the tick.
+    mixed = [recs[1], ("/lapctl/plots", 1, {"cycle": 0}), ("recorder/stats", 1, {}), recs[2]]
+    one = list(ticks(mixed))
+    assert len(one) == 1 and one[0].command is not None and one[0].cycle is not None
 
 
 def test_replay_of_a_recording_gives_the_same_commands(recorded: list[Path]) -> None:

@@ -1,0 +1,80 @@
+"""The shipped Foxglove layout is what lapctl.view.layout builds and names only the view's
+topics and fields; ``lapctl eval --record`` writes one MCAP per run holding the view channels."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import re
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from lapctl.cli import main
+from lapctl.config import LapctlConfig
+from lapctl.view import TOPICS
+from lapctl.view.layout import layout_json
+from lapctl.view.scene import PLOTS_SCHEMA, TOPIC_ANNOTATIONS, TOPIC_IMAGE, TOPIC_PLOTS
+from tests.view.helpers import decoder
+
+LAYOUT = Path(__file__).resolve().parents[2] / "deploy" / "foxglove-layout.json"
+
+
+def panels(node: dict[str, object]) -> list[dict[str, object]]:
+    if node.get("type") == "panel":
+        return [node]
+    out: list[dict[str, object]] = []
+    for it in node.get("items", []):  # type: ignore[attr-defined]
+        out += panels(it["content"])
+    return out
+
+
+def test_shipped_layout_is_the_built_one_and_uses_only_view_fields(cfg: LapctlConfig) -> None:
+    text = LAYOUT.read_text(encoding="utf-8")
+    assert text == layout_json(cfg.robot.n_joints), "regenerate: python -m lapctl.view.layout"
+    lay = json.loads(text)
+    ps = panels(lay["content"])
+    kinds = sorted(str(p["panelType"]) for p in ps)
+    assert kinds == ["Image", "Log", "Plot", "Plot", "Plot", "Plot", "StateTransitions"]
+    img = next(p for p in ps if p["panelType"] == "Image")
+    mode = img["config"]["imageMode"]  # type: ignore[index]
+    assert mode["imageTopic"] == TOPIC_IMAGE and TOPIC_ANNOTATIONS in mode["annotations"]
+    fields = set(PLOTS_SCHEMA["properties"])
+    values = re.findall(r'"value": "([^"]+)"', text)
+    assert len(values) >= 12
+    for v in values:
+        topic, _, path = v.partition(".")
+        assert topic == TOPIC_PLOTS, v
+        assert re.sub(r"\[\d+\]$", "", path) in fields, v
+    joint_series = [v for v in values if "qd_ratio[" in v]
+    assert len(joint_series) == cfg.robot.n_joints
+    assert '"topicToRender": "/lapctl/log"' in text
+    assert set(TOPICS) == {TOPIC_IMAGE, TOPIC_ANNOTATIONS, TOPIC_PLOTS, "/lapctl/log"}
+
+
+def test_eval_record_writes_an_mcap_per_run_with_the_view_channels(tmp_path: Path) -> None:
+    rc = main(["eval", "--scenario", "paper-sim", "--strategies", "visionsafe_enhanced",
+               "--seeds", "1", "--duration", "3", "--out", str(tmp_path), "--no-plots",
+               "--record"])
+    assert rc == 0
+    files = sorted((tmp_path / "recordings").glob("*.mcap"))
+    assert [f.name for f in files] == ["visionsafe_enhanced-seed0-nominal.mcap",
+                                       "visionsafe_enhanced-seed0.mcap"]
+    with open(files[1], "rb") as fh:
+        reader = make_reader(fh)
+        s = reader.get_summary()
+        assert s is not None and s.statistics is not None
+        counts = {c.topic: s.statistics.channel_message_counts[c.id] for c in s.channels.values()}
+        assert set(counts) == set(TOPICS)
+        # 3 s of simulated time at 30 Hz of simulated time.
+        assert counts[TOPIC_PLOTS] == 90 and counts[TOPIC_ANNOTATIONS] == 90
+        anns = [(sch, m) for sch, _, m in reader.iter_messages(topics=[TOPIC_ANNOTATIONS])]
+        plots = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[TOPIC_PLOTS])]
+    sch = anns[-1][0]
+    ann = decoder(sch.name, sch.data).FromString(anns[-1][1].data)
+    assert len(ann.circles) >= 3  # FoV, comfort, the instrument's uncertainty, ...
+    stamps = [m.log_time for _, m in anns]
+    # One snapshot per 33.3 ms of simulated time, on the loop's 10 ms grid.
+    assert {b - a for a, b in itertools.pairwise(stamps)} == {30_000_000, 40_000_000}
+    assert {p["strategy"] for p in plots} == {"visionsafe_enhanced"}
+    assert any(p["status"] in ("ok", "inactive") for p in plots)
