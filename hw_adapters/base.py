@@ -58,6 +58,24 @@ class AdapterState:
         }
 
 
+#: What an adapter assumes of an arm it knows nothing about: a laparoscope holder moves the
+#: camera slowly (the shipped configs use 0.3-0.4 rad/s and 2-3 rad/s^2). An adapter that knows
+#: its hardware declares the real figures (:meth:`Adapter.hardware_limits`).
+GENERIC_QD_MAX_RAD_S = 1.0
+GENERIC_QDD_MAX_RAD_S2 = 10.0
+_REL = 1e-9
+
+
+@dataclass(frozen=True)
+class HardwareLimits:
+    """Velocity [rad/s or m/s] and acceleration [rad/s^2 or m/s^2] limits of the arm, per joint;
+    ``source`` says where the figures come from (shown in errors)."""
+
+    qd_max_rad_s: tuple[float, ...]
+    qdd_max_rad_s2: tuple[float, ...]
+    source: str
+
+
 class Adapter(ABC):
     """A robot behind the daemon: takes joint velocity commands [rad/s] with a validity time.
 
@@ -77,20 +95,74 @@ class Adapter(ABC):
         self.session = session
         self.n = cfg.robot.n_joints
         self._qd_max = np.asarray(cfg.robot.qd_max_rad_s, dtype=float) * (1.0 + 1e-9)
-        raw = dict(cfg.adapter.options) if cfg.adapter is not None else {}
-        try:
-            self.options = self.Options.model_validate(raw)
-        except ValidationError as e:
-            problems = [(f"adapter.options.{p}", m) for p, m in validation_problems(e)]
+        self.options = self.parse_options(cfg)
+        problems = self.limit_problems(cfg, self.options) + self.static_problems(cfg, self.options)
+        if problems:
             raise AdapterError(
-                f"adapter {self.name}: invalid options\n"
+                f"adapter {self.name}: options do not fit the robot\n"
                 + "\n".join(f"  {p}: {m}" for p, m in problems)
-            ) from e
+            )
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.message = ""
         self.counters: dict[str, int] = {
             "writes": 0, "refused": 0, "stops": 0, "estops": 0, "errors": 0,
         }
+
+    # ------------------------------------------------------------------ static checks
+
+    @classmethod
+    def parse_options(cls, cfg: LapctlConfig) -> Strict:
+        """``[adapter.options]`` validated by :attr:`Options`; :class:`AdapterError` if not."""
+        raw = dict(cfg.adapter.options) if cfg.adapter is not None else {}
+        try:
+            return cls.Options.model_validate(raw)
+        except ValidationError as e:
+            problems = [(f"adapter.options.{p}", m) for p, m in validation_problems(e)]
+            raise AdapterError(
+                f"adapter {cls.name}: invalid options\n"
+                + "\n".join(f"  {p}: {m}" for p, m in problems)
+            ) from e
+
+    @classmethod
+    def hardware_limits(cls, cfg: LapctlConfig, options: Strict) -> HardwareLimits:
+        """The arm's own velocity and acceleration limits; ``robot.*`` must lie within them.
+
+        The default is the generic laparoscope holder (:data:`GENERIC_QD_MAX_RAD_S`,
+        :data:`GENERIC_QDD_MAX_RAD_S2`); adapters that know their arm override this.
+        """
+        n = cfg.robot.n_joints
+        return HardwareLimits((GENERIC_QD_MAX_RAD_S,) * n, (GENERIC_QDD_MAX_RAD_S2,) * n,
+                              f"the generic arm of adapter {cls.name}")
+
+    @classmethod
+    def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
+        """Adapter-specific ``(toml_path, problem)`` pairs found without touching hardware."""
+        return []
+
+    @classmethod
+    def limit_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
+        """``robot.qd_max_rad_s`` / ``qdd_max_rad_s2`` against :meth:`hardware_limits`."""
+        hw = cls.hardware_limits(cfg, options)
+        r = cfg.robot
+        out: list[tuple[str, str]] = []
+        for key, mine, arm in (("qd_max_rad_s", r.qd_max_rad_s, hw.qd_max_rad_s),
+                               ("qdd_max_rad_s2", r.qdd_max_rad_s2, hw.qdd_max_rad_s2)):
+            for j, (a, b) in enumerate(zip(mine, arm, strict=False)):
+                if a > b * (1.0 + _REL):
+                    out.append((f"robot.{key}[{j}]", f"{a:g} exceeds {b:g}, the limit of "
+                                f"{hw.source}"))
+        return out
+
+    @classmethod
+    def check_config(cls, cfg: LapctlConfig) -> list[tuple[str, str]]:
+        """Every problem :meth:`__init__` would raise for ``cfg``, as ``(toml_path, problem)``
+        pairs (what ``lapctl config check`` reports); empty when the adapter would accept it."""
+        raw = dict(cfg.adapter.options) if cfg.adapter is not None else {}
+        try:
+            options = cls.Options.model_validate(raw)
+        except ValidationError as e:
+            return [(f"adapter.options.{p}", m) for p, m in validation_problems(e)]
+        return cls.limit_problems(cfg, options) + cls.static_problems(cfg, options)
 
     # ------------------------------------------------------------------ lifecycle
 

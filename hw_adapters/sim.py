@@ -307,6 +307,21 @@ class SimAdapter(Adapter):
     name = "sim"
     Options = SimOptions
 
+    @classmethod
+    def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
+        """The scenario must exist and load (``lapctl run`` would fail at configure)."""
+        o: SimOptions = options  # type: ignore[assignment]
+        name = o.scenario or cfg.sim.scenario
+        where = "adapter.options.scenario" if o.scenario else "sim.scenario"
+        from lapctl.sim import load_scenario
+
+        try:
+            load_scenario(name)
+        except Exception as e:
+            return [(where, f"{type(e).__name__}: {e}" if not isinstance(e, LapctlError)
+                     else str(e))]
+        return []
+
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         super().__init__(cfg, session)
         self.runner: SimRunner | None = None

@@ -15,8 +15,8 @@ from typing import Any
 
 import zenoh
 
-from hw_adapters.base import Adapter, Array
-from lapctl.config.models import LapctlConfig, Strict
+from hw_adapters.base import Adapter, Array, HardwareLimits
+from lapctl.config.models import LapctlConfig, PositiveFloat, Strict
 from lapctl.exceptions import AdapterError
 from lapctl.wire.encode import Sequencer, encode_joint_velocity
 from lapctl.wire.keys import keys, root_for
@@ -27,6 +27,11 @@ class ZenohAdapterOptions(Strict):
 
     robot_node: str = "robot"
     require_robot_alive: bool = False
+    # The arm's own limits per joint, from its datasheet [rad/s, rad/s^2 or m/s, m/s^2];
+    # robot.qd_max_rad_s / qdd_max_rad_s2 must lie within. Default: the generic holder
+    # (hw_adapters.base.GENERIC_QD_MAX_RAD_S, GENERIC_QDD_MAX_RAD_S2).
+    arm_qd_max_rad_s: list[PositiveFloat] | None = None
+    arm_qdd_max_rad_s2: list[PositiveFloat] | None = None
 
 
 class ZenohAdapter(Adapter):
@@ -35,6 +40,27 @@ class ZenohAdapter(Adapter):
     name = "zenoh"
     Options = ZenohAdapterOptions
     publishes_commands = True
+
+    @classmethod
+    def hardware_limits(cls, cfg: LapctlConfig, options: Strict) -> HardwareLimits:
+        """``arm_qd_max_rad_s`` / ``arm_qdd_max_rad_s2`` where given, else the generic arm."""
+        o: ZenohAdapterOptions = options  # type: ignore[assignment]
+        base = super().hardware_limits(cfg, options)
+        return HardwareLimits(
+            tuple(o.arm_qd_max_rad_s) if o.arm_qd_max_rad_s else base.qd_max_rad_s,
+            tuple(o.arm_qdd_max_rad_s2) if o.arm_qdd_max_rad_s2 else base.qdd_max_rad_s2,
+            "the arm (adapter.options.arm_*)" if (o.arm_qd_max_rad_s or o.arm_qdd_max_rad_s2)
+            else base.source)
+
+    @classmethod
+    def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
+        """The ``arm_*`` lists have one entry per joint."""
+        o: ZenohAdapterOptions = options  # type: ignore[assignment]
+        n = cfg.robot.n_joints
+        return [(f"adapter.options.{k}", f"has {len(v)} entries, robot has {n} joints")
+                for k, v in (("arm_qd_max_rad_s", o.arm_qd_max_rad_s),
+                             ("arm_qdd_max_rad_s2", o.arm_qdd_max_rad_s2))
+                if v is not None and len(v) != n]
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         super().__init__(cfg, session)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from hw_adapters.base import Adapter, Array, Lifecycle
+from hw_adapters.base import Adapter, Array, HardwareLimits, Lifecycle
 from hw_adapters.toumai.options import JointMap, ToumaiOptions
 from hw_adapters.toumai.protocol import (
     BridgeInfo,
@@ -38,7 +38,7 @@ from hw_adapters.toumai.protocol import (
     encode_estop,
 )
 from hw_adapters.toumai.tracking import TrackingMonitor
-from lapctl.config.models import LapctlConfig
+from lapctl.config.models import LapctlConfig, Strict
 from lapctl.exceptions import AdapterError, DecodeError
 from lapctl.wire.encode import Sequencer, encode_joint_state
 from lapctl.wire.keys import keys, root_for
@@ -62,7 +62,6 @@ class ToumaiAdapter(Adapter):
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         super().__init__(cfg, session)
         self.opts: ToumaiOptions = self.options  # type: ignore[assignment]
-        self._check_options(cfg)
         root = root_for(cfg.robot.name)
         self.keys = keys(root)
         self.bkeys = bridge_keys(root)
@@ -100,29 +99,34 @@ class ToumaiAdapter(Adapter):
 
     # ------------------------------------------------------------------ static checks
 
-    def _check_options(self, cfg: LapctlConfig) -> None:
-        """The options against ``robot.*``: joint count, unit kinds, limits inside the arm's."""
-        r, o = cfg.robot, self.opts
-        problems: list[str] = []
+    @classmethod
+    def hardware_limits(cls, cfg: LapctlConfig, options: Strict) -> HardwareLimits:
+        """The arm's limits as written per joint in ``adapter.options.joints``."""
+        o: ToumaiOptions = options  # type: ignore[assignment]
+        return HardwareLimits(tuple(j.qd_max_rad_s for j in o.joints),
+                              tuple(j.qdd_max_rad_s2 for j in o.joints),
+                              "the arm (adapter.options.joints)")
+
+    @classmethod
+    def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
+        """The options against ``robot.*``: joint count, unit kinds, position limits."""
+        r = cfg.robot
+        o: ToumaiOptions = options  # type: ignore[assignment]
+        problems: list[tuple[str, str]] = []
         if len(o.joints) != r.n_joints:
-            problems.append(f"joints lists {len(o.joints)} joints, robot has {r.n_joints}")
+            problems.append(("adapter.options.joints",
+                             f"lists {len(o.joints)} joints, robot has {r.n_joints}"))
         for j, (jo, kind) in enumerate(zip(o.joints, r.joint_types, strict=False)):
-            w = f"joints[{j}] ({jo.name})"
+            w = f"adapter.options.joints[{j}]"
             if (jo.unit in _REVOLUTE_UNITS) != (kind == "revolute"):
-                problems.append(f"{w}: unit {jo.unit!r} does not fit a {kind} joint")
-            if r.qd_max_rad_s[j] > jo.qd_max_rad_s * (1 + _REL):
-                problems.append(f"{w}: robot.qd_max_rad_s {r.qd_max_rad_s[j]:g} exceeds the "
-                                f"arm's {jo.qd_max_rad_s:g}")
-            if r.qdd_max_rad_s2[j] > jo.qdd_max_rad_s2 * (1 + _REL):
-                problems.append(f"{w}: robot.qdd_max_rad_s2 {r.qdd_max_rad_s2[j]:g} exceeds the "
-                                f"arm's {jo.qdd_max_rad_s2:g}")
+                problems.append((w + ".unit", f"({jo.name}) {jo.unit!r} does not fit a {kind} joint"))
             if jo.q_min_rad is not None and r.q_min_rad[j] < jo.q_min_rad:
-                problems.append(f"{w}: robot.q_min_rad {r.q_min_rad[j]:g} is below {jo.q_min_rad:g}")
+                problems.append((w + ".q_min_rad", f"({jo.name}) robot.q_min_rad "
+                                 f"{r.q_min_rad[j]:g} is below {jo.q_min_rad:g}"))
             if jo.q_max_rad is not None and r.q_max_rad[j] > jo.q_max_rad:
-                problems.append(f"{w}: robot.q_max_rad {r.q_max_rad[j]:g} is above {jo.q_max_rad:g}")
-        if problems:
-            raise AdapterError("adapter toumai: options do not fit the robot\n"
-                               + "\n".join(f"  {p}" for p in problems))
+                problems.append((w + ".q_max_rad", f"({jo.name}) robot.q_max_rad "
+                                 f"{r.q_max_rad[j]:g} is above {jo.q_max_rad:g}"))
+        return problems
 
     def _check_info(self, info: BridgeInfo) -> JointMap:
         """The joint map, or AdapterError listing every way ``info`` disagrees with the config."""

@@ -54,11 +54,18 @@ def summary(cfg: LapctlConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lapctl.preflight import preflight
+
     try:
         cfg = load_config(args.file)
+        # Every check `lapctl run` makes before it starts (adapter, scenario, TLS, ...).
+        pf = preflight(cfg)
+        pf.raise_if_failed(str(args.file))
     except ConfigError as e:
         print(f"{e}", file=sys.stderr)
         return 2
+    for w in pf.warnings:
+        print(f"warning: {w}", file=sys.stderr)
     print(f"{args.file}: OK")
     print(summary(cfg))
     return 0

@@ -87,15 +87,17 @@ def run(args: argparse.Namespace) -> int:
     )
     from lapctl.daemon.node import Daemon
     from lapctl.daemon.sdnotify import Notifier
-    from lapctl.exceptions import ConfigError
     from lapctl.net.session import open_session
 
     setup_logging(args.log_level)
     limit_blas_threads()
     log = logging.getLogger("lapctl.run")
     cfg, path, is_default = load(args.config)
-    if cfg.adapter is None:
-        raise ConfigError(f"{path}: no [adapter] table: name the hardware adapter to drive")
+    # Everything `config check` checks, before anything is opened or created on disk.
+    from lapctl.preflight import preflight
+
+    preflight(cfg, strategy=args.strategy).raise_if_failed(str(path))
+    assert cfg.adapter is not None
     controller = Controller(cfg, strategy=args.strategy, gp_offline=load_gp_offline(cfg))
     lock_memory(log)
     session = open_session(cfg.zenoh, robot_name=cfg.robot.name, role="controller")

@@ -19,6 +19,18 @@ FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Probability = Annotated[float, Field(gt=0.5, lt=1.0)]
 Vec3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 
+# Upper bounds of the safety values (issue 11): a value past these is a typo or a test left in a
+# file, never a setting. A command is trusted by the robot side for at most MAX_VALIDITY_S; a
+# watchdog that waits longer than MAX_WATCHDOG_S does not watch. The joint limits have an
+# absolute ceiling here and the adapter's hardware limits on top
+# (``hw_adapters.base.Adapter.hardware_limits``, checked by ``config check`` and at configure).
+MAX_VALIDITY_S = 0.2
+MAX_WATCHDOG_S = 2.0
+MAX_QD_RAD_S = 2.0 * math.pi
+MAX_QDD_RAD_S2 = 50.0
+MAX_FUTURE_TOLERANCE_S = 0.5
+WatchdogSeconds = Annotated[float, Field(gt=0.0, le=MAX_WATCHDOG_S, allow_inf_nan=False)]
+
 STRATEGIES = ("classical", "fully_tracking", "visionsafe", "visionsafe_enhanced")
 Strategy = Literal["classical", "fully_tracking", "visionsafe", "visionsafe_enhanced"]
 SolverName = Literal["daqp", "piqp", "osqp", "clarabel", "quadprog"]
@@ -47,8 +59,8 @@ class RobotConfig(Strict):
     # Safety limits: no defaults.
     q_min_rad: list[FiniteFloat]
     q_max_rad: list[FiniteFloat]
-    qd_max_rad_s: list[PositiveFloat]
-    qdd_max_rad_s2: list[PositiveFloat]
+    qd_max_rad_s: list[Annotated[float, Field(gt=0.0, le=MAX_QD_RAD_S, allow_inf_nan=False)]]
+    qdd_max_rad_s2: list[Annotated[float, Field(gt=0.0, le=MAX_QDD_RAD_S2, allow_inf_nan=False)]]
     joint_limit_margin_rad: NonNegFloat
     # Diagonal of M(q_ref) used by the MAC metric [kg m^2]; ones if not given.
     mac_inertia_diag: list[PositiveFloat] | None = None
@@ -222,16 +234,19 @@ class LoopConfig(Strict):
 class WatchdogConfig(Strict):
     """Safety supervisor limits (DESIGN section 7). No defaults: each must be written down."""
 
-    keypoint_timeout_s: PositiveFloat
-    joint_state_timeout_s: PositiveFloat
-    joint_state_fault_s: PositiveFloat
-    solver_fail_limit: Annotated[int, Field(ge=1)]
-    overrun_fault_limit: Annotated[int, Field(ge=1)]
-    stall_timeout_s: PositiveFloat
-    command_valid_for_s: PositiveFloat
+    # Bounded above (issue 11): timeouts <= MAX_WATCHDOG_S, validity <= MAX_VALIDITY_S.
+    keypoint_timeout_s: WatchdogSeconds
+    joint_state_timeout_s: WatchdogSeconds
+    joint_state_fault_s: WatchdogSeconds
+    solver_fail_limit: Annotated[int, Field(ge=1, le=1000)]
+    overrun_fault_limit: Annotated[int, Field(ge=1, le=1000)]
+    stall_timeout_s: WatchdogSeconds
+    command_valid_for_s: Annotated[float, Field(gt=0.0, le=MAX_VALIDITY_S, allow_inf_nan=False)]
     deadman_required: bool
-    deadman_timeout_s: PositiveFloat
-    future_stamp_tolerance_s: PositiveFloat = 0.05
+    deadman_timeout_s: WatchdogSeconds
+    # Anything stamped later than now + this is refused and counted (``future``).
+    future_stamp_tolerance_s: Annotated[
+        float, Field(gt=0.0, le=MAX_FUTURE_TOLERANCE_S, allow_inf_nan=False)] = 0.05
     stop_cycles: Annotated[int, Field(ge=1)] = 3
 
     @model_validator(mode="after")
@@ -255,6 +270,8 @@ class TlsConfig(Strict):
     key_path: Path
     # Check the name or address dialled against the peer certificate's subjectAltName.
     verify_name_on_connect: bool = True
+    # A private key readable by group or others is refused unless this says so (issue 11).
+    allow_group_readable_key: bool = False
 
 
 class ZenohConfig(Strict):

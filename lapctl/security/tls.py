@@ -114,9 +114,12 @@ def check_tls_files(
             )
         mode = Path(tls.key_path).stat().st_mode
         if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            warnings.append(
-                f"{tls.key_path} is readable by group or others (mode {mode & 0o777:o}); chmod 600"
-            )
+            text = f"{tls.key_path} is readable by group or others (mode {mode & 0o777:o})"
+            if tls.allow_group_readable_key:
+                warnings.append(f"{text}; allowed by allow_group_readable_key")
+            else:
+                problems.append((f"{where}.key_path", f"{text}: chmod 600, or set "
+                                 f"{where}.allow_group_readable_key = true"))
     ca_infos = [cert_info(c, Path(tls.ca_path)) for c in cas]
     if any(not c.is_ca for c in ca_infos):
         problems.append(

@@ -88,3 +88,53 @@ def test_extending_file_checked_from_another_directory(tmp_path: Path) -> None:
     r = _check(site.name, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert any(line.startswith("controller classical via piqp:") for line in r.stdout.splitlines())
+
+
+# --------------------------------------------------------------------------- what `run` checks
+# (issue 11: config check passed configs that `run` then refused; absurd values passed both)
+
+
+def _site(tmp_path: Path, body: str) -> Path:
+    site = tmp_path / "site.toml"
+    site.write_text(f'extends = "{REPO_ROOT / "configs" / "default.toml"}"\n' + body)
+    return site
+
+
+@pytest.mark.parametrize(("body", "expected"), [
+    ('[adapter]\nname = "sim"\n[adapter.options]\nscenarioo = "paper-sim"\n',
+     "  adapter.options.scenarioo: unknown key (typo?)"),
+    ('[adapter]\nname = "nosuch"\n', "  adapter.name: unknown adapter 'nosuch'"),
+    ('[sim]\nscenario = "no-such-scenario"\n', "  sim.scenario: "),
+    ('[zenoh.tls]\nca_path = "ca.crt"\ncert_path = "c.crt"\nkey_path = "c.key"\n',
+     "  zenoh.tls.cert_path: "),
+    ('[watchdog]\ncommand_valid_for_s = 1e9\n',
+     "  watchdog.command_valid_for_s: Input should be less than or equal to 0.2"),
+    ('[watchdog]\njoint_state_fault_s = 1e9\n',
+     "  watchdog.joint_state_fault_s: Input should be less than or equal to 2"),
+    ('[robot]\nqd_max_rad_s = [1e6, 0.3, 0.3, 0.4, 0.4, 0.4]\n',
+     "  robot.qd_max_rad_s[0]: Input should be less than or equal to 6.28"),
+    # Within the absolute ceiling, beyond what the sim adapter's arm declares.
+    ('[robot]\nqd_max_rad_s = [3.0, 0.3, 0.3, 0.4, 0.4, 0.4]\n',
+     "  robot.qd_max_rad_s[0]: 3 exceeds 1, the limit of the generic arm of adapter sim"),
+    ('[adapter]\nname = "zenoh"\n[adapter.options]\narm_qdd_max_rad_s2 = [1, 1, 1, 1, 1, 1]\n',
+     "  robot.qdd_max_rad_s2[0]: 2 exceeds 1, the limit of the arm (adapter.options.arm_*)"),
+])
+def test_check_refuses_what_run_refuses(tmp_path: Path, body: str, expected: str) -> None:
+    r = _check(_site(tmp_path, body))
+    assert r.returncode == 2, r.stdout
+    assert r.stdout == ""
+    assert any(line.startswith(expected) for line in r.stderr.splitlines()), r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_run_with_a_bad_scenario_creates_nothing(tmp_path: Path) -> None:
+    rec = tmp_path / "rec"
+    site = _site(tmp_path, f'[recorder]\nenabled = true\ndirectory = "{rec}"\n'
+                 '[sim]\nscenario = "no-such-scenario"\n')
+    r = subprocess.run([sys.executable, "-m", "lapctl", "run", "--config", str(site),
+                        "--duration", "1", "--quiet"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=60, check=False)
+    assert r.returncode == 2, r.stderr
+    assert "sim.scenario" in r.stderr and "Traceback" not in r.stderr
+    assert not rec.exists()  # no recording, no audit file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site.toml"]

@@ -40,13 +40,38 @@ DEPLOYMENT_KEYS = {
 }
 
 
-def test_example_config_is_complete_and_accepted(capsys: pytest.CaptureFixture[str]) -> None:
+def _with_certs(tmp_path: Path, text: str, role: str, name: str = "lapctl.toml") -> Path:
+    """``text`` with its /etc/lapctl/certs paths pointing at certificates made in ``tmp_path``
+    (``role``'s certificate as the node's own); the file written there."""
+    from tests.security.pki import make_pki
+
+    pki = make_pki(tmp_path / "pki")
+    own = pki.tls(role)
+    text = text.replace("/etc/lapctl/certs/ca.crt", str(own.ca_path))
+    for stem in ("ctl0", "console1"):
+        text = text.replace(f"/etc/lapctl/certs/{stem}.crt", str(own.cert_path))
+        text = text.replace(f"/etc/lapctl/certs/{stem}.key", str(own.key_path))
+    out = tmp_path / name
+    out.write_text(text)
+    return out
+
+
+def test_example_config_is_complete_and_accepted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     data = tomllib.loads(EXAMPLE.read_text())
     assert "extends" not in data
     tables = set(LapctlConfig.model_fields) - {"sim"}
     assert tables <= set(data), f"missing tables: {sorted(tables - set(data))}"
-    assert main(["config", "check", str(EXAMPLE)]) == 0
-    assert f"{EXAMPLE}: OK" in capsys.readouterr().out
+    # As shipped, its certificates are not there yet: config check names each missing file.
+    assert main(["config", "check", str(EXAMPLE)]) == 2
+    err = capsys.readouterr().err
+    for key in ("ca_path", "cert_path", "key_path"):
+        assert f"zenoh.tls.{key}: /etc/lapctl/certs/" in err
+    # With the certificates issued as deploy/README.md says, it passes.
+    site = _with_certs(tmp_path, EXAMPLE.read_text(), "controller")
+    assert main(["config", "check", str(site)]) == 0
+    assert f"{site}: OK" in capsys.readouterr().out
     cfg = load_config(EXAMPLE)
     assert cfg.zenoh.mode == "router" and cfg.zenoh.access_control and cfg.zenoh.tls is not None
     assert all(ep.startswith("tls/") for ep in cfg.zenoh.listen)
@@ -87,12 +112,14 @@ def test_console_config_is_the_example_as_a_client(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     shutil.copy(EXAMPLE, tmp_path / "lapctl.toml")
-    shutil.copy(DEPLOY / "console.toml", tmp_path / "console.toml")
+    _with_certs(tmp_path, (DEPLOY / "console.toml").read_text(), "operator", "console.toml")
     assert main(["config", "check", str(tmp_path / "console.toml")]) == 0
     cfg = load_config(tmp_path / "console.toml")
     assert cfg.zenoh.mode == "client" and cfg.zenoh.listen == []
     assert cfg.zenoh.connect == ["tls/10.20.0.5:7447"]
-    assert cfg.zenoh.tls is not None and cfg.zenoh.tls.cert_path.name == "console1.crt"
+    assert cfg.zenoh.tls is not None and cfg.zenoh.tls.cert_path.name == "operator1.crt"
+    shipped = load_config(DEPLOY / "console.toml").zenoh.tls
+    assert shipped is not None and shipped.cert_path.name == "console1.crt"
     assert cfg.robot == load_config(EXAMPLE).robot
 
 

@@ -273,14 +273,14 @@ def test_options_are_checked_against_the_robot(cfg: LapctlConfig) -> None:
     bad = _cfg(cfg)
     opts = _opts()
     opts["joints"] = opts["joints"][:5]
-    with pytest.raises(AdapterError, match="joints lists 5 joints, robot has 6"):
+    with pytest.raises(AdapterError, match=r"adapter\.options\.joints: lists 5 joints, robot has 6"):
         ToumaiAdapter(bad.model_copy(update={"adapter": AdapterConfig(name="toumai", options=opts)}))
     opts = _opts()
     opts["joints"][3] = {"name": "J4", "unit": "mm", "sign": 1, "qd_max_rad_s": 0.2}
     with pytest.raises(AdapterError) as e:
         ToumaiAdapter(bad.model_copy(update={"adapter": AdapterConfig(name="toumai", options=opts)}))
-    assert "unit 'mm' does not fit a revolute joint" in str(e.value)
-    assert "robot.qd_max_rad_s 0.4 exceeds the arm's 0.2" in str(e.value)
+    assert "'mm' does not fit a revolute joint" in str(e.value)
+    assert "robot.qd_max_rad_s[3]: 0.4 exceeds 0.2, the limit of the arm" in str(e.value)
     assert adapter_class("toumai") is ToumaiAdapter
 
 

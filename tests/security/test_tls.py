@@ -54,6 +54,7 @@ def test_directory_and_garbage(pki: Pki, tmp_path: Path) -> None:
     assert "not a regular file" in probs["zenoh.tls.cert_path"]
     key_garbage = tmp_path / "k.pem"
     key_garbage.write_text("hello")
+    os.chmod(key_garbage, 0o600)
     probs = dict(_problems(pki.tls("vision").model_copy(update={"key_path": key_garbage})))
     assert "not an unencrypted PEM private key" in probs["zenoh.tls.key_path"]
 
@@ -103,12 +104,17 @@ def test_validity_window(pki: Pki) -> None:
     assert len(soon.warnings) == 1 and "expires in 10 days" in soon.warnings[0]
 
 
-def test_world_readable_key_is_a_warning(pki: Pki, tmp_path: Path) -> None:
+def test_world_readable_key_is_refused_unless_allowed(pki: Pki, tmp_path: Path) -> None:
     key = tmp_path / "loose.key"
     key.write_bytes((pki.good / "vision1.key").read_bytes())
     os.chmod(key, 0o644)
-    chk = check_tls_files(pki.tls("vision").model_copy(update={"key_path": key}))
-    assert len(chk.warnings) == 1 and "chmod 600" in chk.warnings[0]
+    t = pki.tls("vision").model_copy(update={"key_path": key})
+    msg = dict(_problems(t))["zenoh.tls.key_path"]
+    assert "mode 644" in msg and "chmod 600" in msg and "allow_group_readable_key" in msg
+    os.chmod(key, 0o640)  # group-readable only: refused too
+    assert "mode 640" in dict(_problems(t))["zenoh.tls.key_path"]
+    chk = check_tls_files(t.model_copy(update={"allow_group_readable_key": True}))
+    assert len(chk.warnings) == 1 and "allowed by allow_group_readable_key" in chk.warnings[0]
 
 
 def _hand_made(
