@@ -1,4 +1,12 @@
-"""``lapctl ctl enable|disable|estop|reset|strategy [NAME]``: one request to the daemon."""
+"""``lapctl ctl enable|disable|estop|reset|strategy [NAME]``: one request to the daemon.
+
+``estop`` is published on the ``estop`` key (highest priority, express, never dropped by
+congestion control), which the daemon reads first in every tick, apart from the ``ctl``
+queryable a flood could fill; it is confirmed by ``out/status`` showing ``estop``, and only
+without that confirmation is it also sent as a ``ctl`` query. Every ``ctl`` request carries a
+``seq`` of its own (nanoseconds since the epoch, so increasing across invocations) and its
+``stamp_ns``: the daemon refuses a request it has seen or one older than its replay window.
+"""
 
 from __future__ import annotations
 
@@ -24,6 +32,51 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=TIMEOUT_S, help="seconds to wait (2)")
 
 
+_last_seq = 0
+
+
+def next_seq() -> int:
+    """A ``seq`` no earlier request of this host used: time.time_ns(), strictly increasing."""
+    global _last_seq
+    _last_seq = max(_last_seq + 1, time.time_ns())
+    return _last_seq
+
+
+def publish_estop(session: object, keys: object, source: str, reason: str,
+                  timeout_s: float) -> str | None:
+    """Put an estop on ``keys.estop``; the daemon's state once ``out/status`` shows ``estop``
+    within ``timeout_s`` (None: no confirmation)."""
+    import zenoh
+
+    from lapctl.exceptions import DecodeError
+    from lapctl.wire import decode_status, encode_estop
+
+    seen: list[str] = []
+    sub = session.declare_subscriber(  # type: ignore[attr-defined]
+        keys.status, zenoh.handlers.RingChannel(16))  # type: ignore[attr-defined]
+    try:
+        payload = encode_estop(source, reason, seq=next_seq(), stamp_ns=time.time_ns())
+        session.put(keys.estop, payload,  # type: ignore[attr-defined]
+                    priority=zenoh.Priority.REAL_TIME, express=True,
+                    congestion_control=zenoh.CongestionControl.BLOCK)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            sample = sub.try_recv()
+            if sample is None:
+                time.sleep(0.005)
+                continue
+            try:
+                state = decode_status(sample.payload.to_bytes()).body.get("state")
+            except DecodeError:
+                continue
+            seen.append(str(state))
+            if state == "estop":
+                return "estop"
+    finally:
+        sub.undeclare()
+    return None
+
+
 def request(session: object, key: str, cmd: str, strategy: str | None,
             timeout_s: float) -> tuple[bool, str, str, str] | None:
     """``(ok, state, error, strategy)`` of the daemon's reply, None without one in time."""
@@ -31,7 +84,7 @@ def request(session: object, key: str, cmd: str, strategy: str | None,
     from lapctl.wire import decode_ctl_reply, encode_ctl_request
 
     wire_cmd = "set_strategy" if cmd == "strategy" and strategy else cmd
-    payload = encode_ctl_request(wire_cmd, strategy, seq=0, stamp_ns=time.time_ns())
+    payload = encode_ctl_request(wire_cmd, strategy, seq=next_seq(), stamp_ns=time.time_ns())
     from lapctl.security.audit import caller_attachment
 
     # Who asks, for the daemon's audit log (the certificate name comes from the link itself).
@@ -58,8 +111,15 @@ def run(args: argparse.Namespace) -> int:
         return 2
     cfg, _, _ = load(args.config)
     session = open_client(cfg, args.connect)
+    k = keys(root_for(cfg.robot.name))
+    key = k.ctl
     try:
-        key = keys(root_for(cfg.robot.name)).ctl
+        if args.cmd == "estop":
+            # The estop key first; the ctl query only if out/status does not confirm it soon.
+            first = min(args.timeout, 0.5)
+            if publish_estop(session, k, "lapctl-ctl", "lapctl ctl estop", first) is not None:
+                print(f"estop: ok; state estop (published on {k.estop}, confirmed by out/status)")
+                return 0
         res = request(session, key, args.cmd, args.name, args.timeout)
     finally:
         session.close()

@@ -20,8 +20,16 @@ from lapctl.config.models import TlsConfig, ZenohConfig
 from lapctl.exceptions import ConfigError
 from lapctl.security.roles import access_control_config
 from lapctl.security.tls import TlsCheck, check_tls_files
+from lapctl.wire.limits import MAX_PAYLOAD_BYTES
 
 log = logging.getLogger("lapctl.net")
+
+#: The largest message a session accepts from a link [bytes] (``transport.link.rx
+#: .max_message_size``; Zenoh's default is 1 GiB). Every valid lapctl message is below the
+#: decoders' cap :data:`lapctl.wire.limits.MAX_PAYLOAD_BYTES` (64 KiB; the largest valid one,
+#: a keypoint frame at every cap, is measured in tests/net/test_session.py), plus the key
+#: expression and the attachment: 8 KiB of room for those.
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 8 * 1024
 
 #: Protocols whose links are encrypted and authenticated with ``[zenoh.tls]``.
 SECURE_PROTOCOLS = ("tls", "quic")
@@ -189,7 +197,11 @@ def zenoh_config_dict(
     (:func:`lapctl.security.roles.access_control_config`), so ``robot_name`` is required then.
     """
     m, lis, con, t = _effective(zcfg, mode, listen, connect, tls)
-    link: dict[str, Any] = {"tx": {"lease": int(zcfg.lease_s * 1000)}}
+    link: dict[str, Any] = {
+        "tx": {"lease": int(zcfg.lease_s * 1000)},
+        # Larger messages are refused at the transport, before any buffer grows for them.
+        "rx": {"max_message_size": MAX_MESSAGE_BYTES},
+    }
     conf: dict[str, Any] = {
         "mode": m,
         "connect": {"endpoints": con},
@@ -198,7 +210,11 @@ def zenoh_config_dict(
             "multicast": {"enabled": bool(zcfg.multicast_scouting)},
             "gossip": {"enabled": m != "client"},
         },
-        "transport": {"link": link},
+        # No shared memory: with it on (eclipse-zenoh 1.10's default), each local client that
+        # sends a large message maps a 16 MiB pool into this process, kept after it leaves
+        # (measured: 40 sessions x 20 x 1 MB took a bare router from 22 to 450-650 MB RSS;
+        # without, +2.5 MB), and payloads in shared memory bypass max_message_size.
+        "transport": {"link": link, "shared_memory": {"enabled": False}},
     }
     if t is not None:
         link["tls"] = _tls_dict(t)

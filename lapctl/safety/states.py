@@ -39,7 +39,7 @@ class Reason(StrEnum):
     # fault causes (latched)
     JOINT_STATE_LOST = "joint_state_lost"
     SOLVER_FAILURES = "solver_failures"    # solver_fail_limit failures in a row
-    OVERRUNS = "overruns"                  # overrun_fault_limit late ticks in a row
+    OVERRUNS = "overruns"                  # overrun_fault_limit late ticks in a row (a hold)
     CYCLE_ERRORS = "cycle_errors"          # solver_fail_limit cycle exceptions in a row
     ADAPTER_FAULT = "adapter_fault"        # the adapter reports itself unhealthy
 
@@ -47,9 +47,10 @@ class Reason(StrEnum):
 HOLD_REASONS = frozenset({
     Reason.DEADMAN, Reason.JOINT_STATE_STALE, Reason.KEYPOINTS_STALE, Reason.NO_STATE,
     Reason.VIEW_LOST, Reason.SOLVE_FAILED, Reason.CYCLE_ERROR, Reason.STALL, Reason.SETTLING,
+    Reason.OVERRUNS,
 })
 FAULT_REASONS = frozenset({
-    Reason.JOINT_STATE_LOST, Reason.SOLVER_FAILURES, Reason.OVERRUNS, Reason.CYCLE_ERRORS,
+    Reason.JOINT_STATE_LOST, Reason.SOLVER_FAILURES, Reason.CYCLE_ERRORS,
     Reason.ADAPTER_FAULT,
 })
 

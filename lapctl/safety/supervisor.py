@@ -11,7 +11,8 @@ keypoints older than keypoint_timeout_s    hold until fresh
 joint state older than joint_state_timeout_s  hold (zero velocity)
 joint state older than joint_state_fault_s fault
 solver failure / non-finite / over budget  hold this cycle; solver_fail_limit in a row: fault
-loop late by more than one period          counted; overrun_fault_limit in a row: fault
+loop late by more than one period          counted; overrun_fault_limit in a row: hold
+                                           until stop_cycles ticks on time (issue 11)
 exception in a cycle                       hold; solver_fail_limit in a row: fault
 deadman required and not held (fresh)      hold
 stall watchdog fired                       hold (the adapter was stopped by the watchdog)
@@ -191,16 +192,18 @@ class Supervisor:
             return self._fault(
                 Reason.SOLVER_FAILURES, f"{self._solve_streak} failures in a row", c.now_ns
             )
-        if self._late_streak >= wd.overrun_fault_limit:
-            late = f"{self._late_streak} late ticks in a row"
-            return self._fault(Reason.OVERRUNS, late, c.now_ns)
         if not c.adapter_ok:
             return self._fault(Reason.ADAPTER_FAULT, c.adapter_detail, c.now_ns)
 
         # Transient holds.
         cause: Reason | None = None
         detail = ""
-        if wd.deadman_required and not (c.deadman_held and c.deadman_age_s <= wd.deadman_timeout_s):
+        if self._late_streak >= wd.overrun_fault_limit:
+            # Late ticks come from load (a flood, a busy machine), not from a broken part: the
+            # arm holds still while the loop cannot keep time and resumes once it does. Not
+            # latched (issue 11: a flood latched a fault); a hung loop is the stall watchdog's.
+            cause, detail = Reason.OVERRUNS, f"{self._late_streak} late ticks in a row"
+        elif wd.deadman_required and not (c.deadman_held and c.deadman_age_s <= wd.deadman_timeout_s):
             cause = Reason.DEADMAN
             fresh = c.deadman_age_s <= wd.deadman_timeout_s
             detail = "not held" if fresh else _age_text(c.deadman_age_s)

@@ -74,9 +74,11 @@ ROLES: dict[str, tuple[Grant, ...]] = {
         *_g("subscribe", *_BRIDGE_DOWN),
         *_g("serve", "bridge/ctl"),
     ),
-    # The operator console: commands (enable, estop, ...), deadman, target; reads status.
+    # The operator console: commands (enable, ...), the estop key, deadman, target; reads
+    # status. Any operator console may publish an estop (issue 11).
     "operator": (
         *_g("query", "ctl"),
+        *_g("publish", "estop"),
         *_g("publish", "in/deadman", "in/target"),
         *_g("subscribe", "out/status", "out/telemetry"),
     ),
@@ -99,6 +101,8 @@ ROLES: dict[str, tuple[Grant, ...]] = {
         *_g("publish", *_IN, *_OUT),
         *_g("serve", "ctl"),
         *_g("query", "ctl"),
+        *_g("subscribe", "estop"),
+        *_g("publish", "estop"),
         *_g("publish", *_BRIDGE_DOWN),
         *_g("subscribe", "bridge/state"),
         *_g("query", "bridge/ctl"),

@@ -36,6 +36,7 @@ from lapctl.wire.messages import (
     CtlRequest,
     Deadman,
     Envelope,
+    Estop,
     InstrumentTips,
     JointState,
     JointVelocityCommand,
@@ -286,6 +287,15 @@ def parse_ctl_request(msg: Msg) -> Envelope[CtlRequest]:
     return Envelope(seq, stamp, CtlRequest(cmd=cmd, strategy=strategy))
 
 
+def parse_estop(msg: Msg) -> Envelope[Estop]:
+    """``estop``: optional ``source`` (node name) and ``reason`` (text)."""
+    raw_src, raw_reason = msg.get("source"), msg.get("reason")
+    source = "" if raw_src in (None, "") else _text(raw_src, "source")
+    reason = "" if raw_reason in (None, "") else _text(raw_reason, "reason", MAX_STR_LEN)
+    seq, stamp = _envelope(msg)
+    return Envelope(seq, stamp, Estop(source=source, reason=reason))
+
+
 # --------------------------------------------------------------------------- out/*
 
 
@@ -360,6 +370,11 @@ def decode_joint_velocity(payload: bytes, limits: WireLimits) -> Envelope[JointV
 def decode_ctl_request(payload: bytes) -> Envelope[CtlRequest]:
     """Decode a ``ctl`` query payload."""
     return parse_ctl_request(unpack(payload))
+
+
+def decode_estop(payload: bytes) -> Envelope[Estop]:
+    """Decode an ``estop`` payload."""
+    return parse_estop(unpack(payload))
 
 
 def decode_ctl_reply(payload: bytes) -> Envelope[CtlReply]:

@@ -13,7 +13,7 @@ import msgpack
 import numpy as np
 
 from lapctl.controller.types import KeypointFrame, Target
-from lapctl.wire.limits import MAX_STR_LEN
+from lapctl.wire.limits import MAX_ID_LEN, MAX_STR_LEN
 from lapctl.wire.messages import SCHEMA_VERSION, CtlReply
 
 _packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
@@ -137,6 +137,16 @@ def encode_ctl_request(cmd: str, strategy: str | None = None, *, seq: int, stamp
     body: dict[str, Any] = {"cmd": cmd}
     if strategy is not None:
         body["strategy"] = strategy
+    return pack(body, seq=seq, stamp_ns=stamp_ns)
+
+
+def encode_estop(source: str = "", reason: str = "", *, seq: int, stamp_ns: int) -> bytes:
+    """An ``estop`` put: ``source`` (the sending node), ``reason`` (free text), both optional."""
+    body: dict[str, Any] = {}
+    if source:
+        body["source"] = cut_text(source, MAX_ID_LEN)
+    if reason:
+        body["reason"] = cut_text(reason)
     return pack(body, seq=seq, stamp_ns=stamp_ns)
 
 

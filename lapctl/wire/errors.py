@@ -18,6 +18,8 @@ class RejectReason(StrEnum):
     NON_FINITE = "non_finite"    # NaN or Inf in a number
     COUNT = "count"              # wrong number of joints / coordinates
     RANGE = "range"              # a number or string outside its allowed range
+    FUTURE = "future"            # stamped later than the receiver's clock plus the tolerance
+    STALE = "stale"              # stamped too long before the receiver's clock
 
 
 class WireDecodeError(DecodeError):

@@ -32,6 +32,9 @@ class Keys:
     status: str
     telemetry: str
     ctl: str
+    # Emergency stop (issue 11): a put any operator console may publish, highest priority,
+    # express; the daemon reads it first in every tick, apart from the ctl queryable.
+    estop: str
     alive_prefix: str
 
     def alive(self, node: str) -> str:
@@ -67,5 +70,6 @@ def keys(root: str) -> Keys:
         status=f"{root}/out/status",
         telemetry=f"{root}/out/telemetry",
         ctl=f"{root}/ctl",
+        estop=f"{root}/estop",
         alive_prefix=f"{root}/alive",
     )

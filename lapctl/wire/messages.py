@@ -57,6 +57,15 @@ class JointVelocityCommand:
 
 
 @dataclass(frozen=True, slots=True)
+class Estop:
+    """An emergency stop on the ``estop`` key: who sent it (``source``, the node's own name)
+    and why (free text); both may be empty."""
+
+    source: str = ""
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
 class CtlRequest:
     """A ``ctl`` query: ``cmd`` one of :data:`CTL_COMMANDS`, ``strategy`` a preset name or None."""
 

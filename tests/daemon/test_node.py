@@ -323,13 +323,15 @@ def test_joint_limit_stops_motion_toward_it(rig: Rig) -> None:
     assert rig.run(60)[-1][0] == pytest.approx(-0.1)
 
 
-def test_late_ticks_then_fault(rig: Rig) -> None:
+def test_late_ticks_then_hold_then_resume(rig: Rig) -> None:
     rig.enable_and_move(QD)
     limit = rig.cfg.watchdog.overrun_fault_limit
     outs = rig.run(limit - 1, late=True)
     assert all(o.any() for o in outs)                        # counted, still moving
     np.testing.assert_array_equal(rig.run(1, late=True)[0], 0.0)
-    assert (rig.d.supervisor.state, rig.d.supervisor.reason.value) == (S.FAULT, "overruns")
+    assert (rig.d.supervisor.state, rig.d.supervisor.reason.value) == (S.HOLD, "overruns")
+    assert rig.run(40)[-1].any()                             # on time again: moving
+    assert rig.d.supervisor.state is S.ACTIVE and rig.d.supervisor.counters["faults"] == 0
 
 
 def test_deadman(cfg: LapctlConfig, net: tuple[Any, Any]) -> None:

@@ -14,6 +14,7 @@ from lapctl.config.load import config_from_dict, load_config, read_toml
 from lapctl.config.models import ZenohConfig
 from lapctl.exceptions import ConfigError
 from lapctl.net.session import (
+    MAX_MESSAGE_BYTES,
     check_link_security,
     endpoint_host,
     is_loopback,
@@ -36,7 +37,10 @@ def test_plain_default_dict_is_unchanged() -> None:
         "connect": {"endpoints": []},
         "listen": {"endpoints": ["tcp/127.0.0.1:7447"]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
-        "transport": {"link": {"tx": {"lease": 1000}}},
+        "transport": {
+            "link": {"tx": {"lease": 1000}, "rx": {"max_message_size": MAX_MESSAGE_BYTES}},
+            "shared_memory": {"enabled": False},
+        },
     }
     d = zenoh_config_dict(ZenohConfig(), "client", [], ["tcp/127.0.0.1:9"])
     assert d["mode"] == "client" and d["scouting"]["gossip"] == {"enabled": False}
@@ -192,3 +196,57 @@ def test_secure_example_loads_and_is_checked_at_start() -> None:
         "zenoh.tls.cert_path",
         "zenoh.tls.key_path",
     ]
+
+
+def _largest_keypoints() -> bytes:
+    """A keypoint frame at every cap of the schema: the largest valid input message."""
+    from lapctl.controller.types import Keypoint, KeypointFrame
+    from lapctl.wire import encode_keypoints
+    from lapctl.wire.limits import MAX_ID_LEN, MAX_POINTS
+
+    pts = tuple(Keypoint(id=f"{i:03d}" + "x" * (MAX_ID_LEN - 3), u_px=1.0 / 3, v_px=2.0 / 3,
+                         depth_m=0.123456789, conf=0.987654321) for i in range(MAX_POINTS))
+    return encode_keypoints(KeypointFrame(frame_stamp_ns=2**62, points=pts), seq=2**63,
+                            stamp_ns=2**62)
+
+
+def test_session_refuses_oversized_messages_at_the_transport() -> None:
+    """The largest valid message passes (with room to spare); a 1 MB message is dropped by the
+    transport of the receiving session, so no buffer grows for it (issue 11)."""
+    import time
+
+    import zenoh
+
+    from lapctl.wire import WireLimits, decode_keypoints
+    from lapctl.wire.limits import MAX_PAYLOAD_BYTES
+    from tests.integration.netutil import free_port
+
+    big_valid = _largest_keypoints()
+    lim = WireLimits(6, (-1.0,) * 6, (1.0,) * 6, (1.0,) * 6, 1280.0, 1024.0, 0.005, 0.5)
+    assert len(decode_keypoints(big_valid, lim).body.points) == 64
+    assert len(big_valid) < MAX_PAYLOAD_BYTES < MAX_MESSAGE_BYTES
+    port = free_port()
+    router = open_session(ZenohConfig(listen=[f"tcp/127.0.0.1:{port}"]))
+    client = open_session(ZenohConfig(), "client", [], [f"tcp/127.0.0.1:{port}"])
+    try:
+        sub = router.declare_subscriber("lapctl/test/**", zenoh.handlers.RingChannel(16))
+        time.sleep(0.3)
+        client.put("lapctl/test/a", b"x" * 1_000_000)
+        client.put("lapctl/test/b", big_valid)
+        client.put("lapctl/test/c", b"y" * (MAX_MESSAGE_BYTES + 1))
+        client.put("lapctl/test/d", b"z" * 100)
+        got: list[tuple[str, int]] = []
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and len(got) < 2:
+            x = sub.try_recv()
+            if x is None:
+                time.sleep(0.01)
+                continue
+            got.append((str(x.key_expr), len(x.payload.to_bytes())))
+        time.sleep(0.3)
+        while (x := sub.try_recv()) is not None:
+            got.append((str(x.key_expr), len(x.payload.to_bytes())))
+        assert got == [("lapctl/test/b", len(big_valid)), ("lapctl/test/d", 100)]
+    finally:
+        client.close()
+        router.close()

@@ -151,7 +151,9 @@ def test_solver_failures_must_be_in_a_row(wd: WatchdogConfig) -> None:
     assert sv.counters["faults"] == 0
 
 
-def test_late_ticks_count_then_fault(wd: WatchdogConfig) -> None:
+def test_late_ticks_count_then_hold_until_on_time(wd: WatchdogConfig) -> None:
+    """A streak of late ticks holds the arm still; it resumes once ticks are on time again
+    (issue 11: under a flood this latched a fault that only an operator could clear)."""
     sv = active(wd)
     c = healthy()
     c.late = True
@@ -159,8 +161,14 @@ def test_late_ticks_count_then_fault(wd: WatchdogConfig) -> None:
         assert sv.evaluate(c) is True  # counted, the command still goes
         assert sv.state is S.ACTIVE
     assert sv.evaluate(c) is False
-    assert (sv.state, sv.reason) == (S.FAULT, Reason.OVERRUNS)
+    assert (sv.state, sv.reason) == (S.HOLD, Reason.OVERRUNS)
     assert sv.counters["late"] == wd.overrun_fault_limit
+    for _ in range(50):  # still late: still holding, nothing latched
+        assert sv.evaluate(c) is False
+    assert sv.state is S.HOLD and sv.counters["faults"] == 0 and not sv.latched
+    # On time again: the arm has been still for more than stop_cycles, so it moves at once.
+    assert sv.evaluate(healthy()) is True
+    assert sv.state is S.ACTIVE
 
 
 def test_late_ticks_must_be_in_a_row(wd: WatchdogConfig) -> None:

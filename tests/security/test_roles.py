@@ -32,6 +32,7 @@ def test_role_matrix_is_the_specification() -> None:
     }
     assert _grants("operator") == {
         ("query", "ctl"),
+        ("publish", "estop"),
         ("publish", "in/deadman"),
         ("publish", "in/target"),
         ("subscribe", "out/status"),
@@ -45,6 +46,10 @@ def test_role_matrix_is_the_specification() -> None:
         if role != "controller":
             assert not any(g.action == "publish" and g.key.startswith("out/") for g in ROLES[role])
     assert is_allowed("operator", "query", "ctl")
+    # The estop key (issue 11): any operator console publishes it, only the controller reads it.
+    publishers = {r for r in ROLES if is_allowed(r, "publish", "estop")}
+    assert publishers == {"operator", "controller"}
+    assert {r for r in ROLES if is_allowed(r, "subscribe", "estop")} == {"controller"}
     assert not is_allowed("vision", "query", "ctl")
     assert not is_allowed("vision", "publish", "in/joint_state")
     assert not is_allowed("nobody", "subscribe", "out/status")
