@@ -140,3 +140,24 @@ def test_tmpfiles_rule_creates_the_recordings_directory(tmp_path: Path) -> None:
     res = subprocess.run(["systemd-tmpfiles", "--create", "--clean", str(conf)],
                          capture_output=True, text=True, timeout=60)
     assert res.returncode != 0 and "Invalid age" in res.stderr
+
+
+def _bytes(value: str) -> int:
+    units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+    return int(value[:-1]) * units[value[-1]] if value[-1] in units else int(value)
+
+
+def test_memory_is_bounded_and_the_oom_score_explained() -> None:
+    """issue 11: MemoryHigh below MemoryMax, both well above the measured RSS (~190 MB) and far
+    below a robot PC's memory; OOMScoreAdjust set, not -1000, and explained beside it."""
+    text = UNIT.read_text()
+    svc = parse_unit(text)["Service"]
+    high, cap = _bytes(svc["MemoryHigh"][0]), _bytes(svc["MemoryMax"][0])
+    assert 300 << 20 <= high < cap <= 2 << 30
+    assert svc["MemorySwapMax"] == ["0"]  # locked memory anyway; no swap for the loop
+    oom = int(svc["OOMScoreAdjust"][0])
+    assert -1000 < oom <= 0
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("OOMScoreAdjust="))
+    comment = " ".join(ln for ln in lines[max(0, i - 6):i] if ln.startswith("#"))
+    assert "MemoryMax" in comment and "OOM" in comment
