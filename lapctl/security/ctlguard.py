@@ -22,9 +22,21 @@ Accepted requests are always written.
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
-from lapctl.security.audit import Caller
+from lapctl.exceptions import LapctlError
+from lapctl.security.audit import AuditLog, Caller, caller_from_links
+from lapctl.wire.admit import check_size
+from lapctl.wire.decode import decode_ctl_request
+from lapctl.wire.encode import Sequencer, encode_ctl_reply
+from lapctl.wire.messages import CtlReply, CtlRequest
+
+log = logging.getLogger("lapctl.ctl")
 
 BUSY = "busy"
 UNIDENTIFIED = "unidentified"
@@ -42,12 +54,13 @@ def caller_key(caller: Caller | None) -> str:
 class GuardLimits:
     """Per-caller rate [requests/s] and burst, the replay window [s], the future tolerance [s].
 
-    An operator sends a handful of requests a minute; 5/s with a burst of 10 leaves a console
-    room for scripted sequences (disable, strategy, enable) and stops a flood at the door.
+    An operator sends a handful of requests a minute; 10/s with a burst of 20 leaves a console
+    and test scripts room for sequences (disable, strategy, enable, reset) and stops a flood
+    at the door.
     """
 
-    rate_per_s: float = 5.0
-    burst: float = 10.0
+    rate_per_s: float = 10.0
+    burst: float = 20.0
     window_s: float = 2.0
     future_tolerance_s: float = 0.05
     max_callers: int = 64
@@ -147,4 +160,129 @@ class AuditThrottle:
         return True, self._held.pop(key, 0)
 
 
-__all__ = ["BUSY", "UNIDENTIFIED", "AuditThrottle", "CtlGuard", "GuardLimits", "caller_key"]
+class CtlGate:
+    """The whole ``ctl`` path in front of the daemon's request handler, for one Zenoh queryable.
+
+    :meth:`serve` takes up to ``budget`` queries from the queryable's ring and answers each:
+    ``busy`` past the caller's rate, refused when the caller is not identified by a live link
+    (no or a forged ``{node, zid}`` attachment), when it does not decode, or when it is a replay
+    (:meth:`CtlGuard.admit_request`); else ``handle(request, now_ns)``. Accepted requests are
+    always audited; refusals one line per (caller, reason) per second with the count of those
+    left out (:class:`AuditThrottle`). Never raises.
+
+    ``handle`` returns the :class:`lapctl.wire.messages.CtlReply`; ``state()`` gives
+    ``(state, strategy)`` for the replies to refused requests.
+    """
+
+    def __init__(self, session: Any, audit: AuditLog, handle: Callable[[CtlRequest, int], CtlReply],
+                 state: Callable[[], tuple[str, str]], limits: GuardLimits | None = None,
+                 require_identity: bool = True) -> None:
+        self.session = session
+        self.audit = audit
+        self.handle = handle
+        self.state = state
+        self.guard = CtlGuard(limits)
+        self.throttle = AuditThrottle(1.0)
+        self.require_identity = require_identity
+        self._seq = Sequencer()
+        self.counters: dict[str, int] = {
+            "requests": 0, "accepted": 0, "refused": 0, "busy": 0, "unidentified": 0,
+            "invalid": 0, "replayed": 0, "audit_suppressed": 0,
+        }
+
+    # -- the Zenoh side
+    def serve(self, queryable: Any, now_ns: int, budget: int) -> int:
+        """Answer up to ``budget`` queries waiting in ``queryable``; how many were taken."""
+        links: list[Any] | None = None
+        n = 0
+        while n < budget:
+            try:
+                query = queryable.try_recv()
+            except Exception:
+                return n
+            if query is None:
+                return n
+            n += 1
+            try:
+                if links is None:  # once per tick, and only when a query came
+                    try:
+                        links = list(self.session.info.links())
+                    except Exception:
+                        links = []
+                att = query.attachment
+                caller = caller_from_links(None if att is None else att.to_bytes(), links)
+                payload = query.payload
+                reply = self.request(b"" if payload is None else payload.to_bytes(), now_ns,
+                                     caller, from_link=True)
+                query.reply(query.key_expr, encode_ctl_reply(reply, seq=self._seq(),
+                                                             stamp_ns=time.time_ns()))
+            except Exception as e:
+                log.error("ctl reply failed: %r", e)
+            finally:
+                with contextlib.suppress(Exception):
+                    query.drop()
+        return n
+
+    # -- the request itself
+    def request(self, payload: bytes, now_ns: int, caller: Caller | None = None,
+                from_link: bool = False) -> CtlReply:
+        """The reply to one request ``payload`` from ``caller`` at ``now_ns``.
+
+        ``from_link`` False (an in-process call, e.g. a test or the enable-at-start) skips the
+        identity requirement; rate, decoding and replay apply to every request.
+        """
+        c = self.counters
+        c["requests"] += 1
+        key = caller_key(caller)
+        state, strategy = self.state()
+        if not self.guard.admit_rate(key, now_ns):
+            c["busy"] += 1
+            return self._refuse("<busy>", BUSY, "busy: too many requests from this caller, "
+                                "retry later", caller, key, now_ns, state, strategy)
+        try:
+            check_size(payload)
+            env = decode_ctl_request(payload)
+        except LapctlError as e:
+            c["invalid"] += 1
+            return self._refuse("<invalid>", "invalid", f"bad request: {e}", caller, key, now_ns,
+                                state, strategy)
+        req = env.body
+        # An estop is honoured from anyone, however old or repeated: stopping is always safe.
+        if req.cmd == "estop":
+            return self._accept(req, now_ns, caller)
+        if from_link and self.require_identity and key == UNIDENTIFIED:
+            c["unidentified"] += 1
+            return self._refuse(req.cmd, "unidentified", "caller not identified: attach "
+                                "{node, zid} of this session (lapctl ctl does)", caller, key,
+                                now_ns, state, strategy)
+        why = self.guard.admit_request(key, env.seq, env.stamp_ns, now_ns)
+        if why is not None:
+            c["replayed"] += 1
+            return self._refuse(req.cmd, "replay", why, caller, key, now_ns, state, strategy)
+        return self._accept(req, now_ns, caller)
+
+    def _accept(self, req: CtlRequest, now_ns: int, caller: Caller | None) -> CtlReply:
+        reply = self.handle(req, now_ns)
+        self.counters["accepted" if reply.ok else "refused"] += 1
+        self.audit.record(req.cmd, reply.ok, reply.state, reply.error, caller,
+                          strategy=req.strategy, stamp_ns=now_ns)
+        return reply
+
+    def _refuse(self, cmd: str, reason: str, error: str, caller: Caller | None, key: str,
+                now_ns: int, state: str, strategy: str) -> CtlReply:
+        self.counters["refused"] += 1
+        write, held = self.throttle.admit(f"{key}/{reason}", now_ns)
+        if write:
+            text = error if not held else f"{error} ({held} more like it since the last line)"
+            self.audit.record(cmd, False, state, text, caller, stamp_ns=now_ns)
+        else:
+            self.counters["audit_suppressed"] += 1
+        return CtlReply(False, state, error, strategy)
+
+    def snapshot(self) -> dict[str, int]:
+        """Counters for ``out/status``."""
+        return dict(self.counters)
+
+
+__all__ = ["BUSY", "UNIDENTIFIED", "AuditThrottle", "CtlGate", "CtlGuard", "GuardLimits",
+           "caller_key"]

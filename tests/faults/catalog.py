@@ -283,11 +283,21 @@ def huge_arrays(rig: Rig) -> Injected:
         ("keypoints", _pack({"frame_stamp_ns": time.time_ns(), "points": [0] * 1000})),
         ("keypoints", _pack(_kp_body(pid="x" * 10_000))),
         ("keypoints", b"\xdd\xff\xff\xff\xff"),           # an array header of 2^32 - 1 entries
+    ]
+    # Over the sessions' transport cap (lapctl.net.session.MAX_MESSAGE_BYTES, issue 11): dropped
+    # by the daemon's Zenoh transport before any buffer grows for them, so no counter sees
+    # them; sent anyway, to show that nothing else happens.
+    oversized = [
         ("keypoints", _pack({"pad": b"\x00" * 2_000_000})),  # a 2 MB message
         ("target", _pack({"id": "L1", "phase": "work", "uv": [1.0] * 100_000})),
         ("joint_state", _pack(_js_body(q=[0.0] * 200_000))),
     ]
-    return _send(rig, items)
+    inj = _send(rig, items)
+    for k, p in oversized:
+        rig.put(getattr(rig.keys, k), p)
+        time.sleep(GAP_S)
+    inj.t_clear_ns = time.time_ns()
+    return inj
 
 
 def wrong_joint_count(rig: Rig) -> Injected:
@@ -545,8 +555,8 @@ FAULTS: list[Fault] = [
           f"{_IN}.rejected.non_finite", nan_inf),
     Fault("out_of_range", "u = 1e9 px, depth 5 m, conf 2, seq -1, q 100 rad, qd 1e6 rad/s",
           "drop", f"{_IN}.rejected.range", out_of_range),
-    Fault("huge_arrays", "65 points, 1000- and 100000-entry arrays, a 10 kB id, a 2^32-entry "
-          "array header, 2 MB and 1.8 MB messages", "drop", f"{_IN}.rejected.too_large", huge_arrays),
+    Fault("huge_arrays", "65 points, a 1000-entry array, a 10 kB id, a 2^32-entry array header "
+          "(counted); 2 MB, 1.8 MB and 0.9 MB messages (dropped by the transport)", "drop", f"{_IN}.rejected.too_large", huge_arrays),
     Fault("wrong_joint_count", "q with 5, 7 or 0 entries, qd with 12, a 2-coordinate tip, a 3-entry uv", "drop",
           f"{_IN}.rejected.count", wrong_joint_count),
     Fault("out_of_order_seq", "a keypoint frame and a joint state overtaken by the next, 3x",
