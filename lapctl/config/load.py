@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from lapctl.config.models import LapctlConfig
 from lapctl.exceptions import ConfigError
+from lapctl.resources import resolve_ref
 
 _MAX_EXTENDS_DEPTH = 8
 
@@ -25,29 +26,44 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def read_toml(path: str | Path, _depth: int = 0) -> dict[str, Any]:
+def read_toml(path: str | Path, _chain: tuple[str, ...] = ()) -> dict[str, Any]:
     """Read a TOML file as a dict, resolving an optional top-level ``extends = "other.toml"``.
 
-    ``extends`` is relative to the file that names it; the extending file's keys win.
-    Relative paths in the result stay as written (resolved against the file by the caller).
+    ``extends`` is relative to the file that names it, or ``"lapctl:<name>"`` for a file lapctl
+    carries (``"lapctl:default.toml"``); the extending file's keys win. An error in a file reached
+    through ``extends`` names the whole chain. Relative paths in the result stay as written
+    (resolved against the top file by the caller).
     """
     path = Path(path)
+    chain = (*_chain, str(path))
+    via = "" if not _chain else " (reached through extends: " + " -> ".join(chain) + ")"
     try:
         raw = path.read_bytes()
     except OSError as e:
-        raise ConfigError(f"cannot read config file {path}: {e.strerror}") from e
+        hint = ""
+        if _chain:
+            hint = ("; a relative extends is relative to the file that names it; "
+                    'extends = "lapctl:default.toml" names the packaged default')
+        raise ConfigError(f"cannot read config file {path}: {e.strerror}{via}{hint}") from e
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+        raise ConfigError(f"{path}: not valid TOML: {e}{via}") from e
     parent = data.pop("extends", None)
     if parent is None:
         return data
     if not isinstance(parent, str):
-        raise ConfigError(f"{path}: invalid", [("extends", "must be a file path string")])
-    if _depth >= _MAX_EXTENDS_DEPTH:
-        raise ConfigError(f"{path}: 'extends' nests deeper than {_MAX_EXTENDS_DEPTH} files")
-    base = read_toml(path.parent / parent, _depth + 1)
+        raise ConfigError(f"{path}: invalid{via}", [("extends", "must be a file path string")])
+    if len(chain) > _MAX_EXTENDS_DEPTH:
+        raise ConfigError(f"{path}: 'extends' nests deeper than {_MAX_EXTENDS_DEPTH} files{via}")
+    try:
+        parent_path = resolve_ref(parent, path.parent)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: extends = {parent!r}: {e}{via}") from e
+    if str(parent_path) in chain or str(parent_path.resolve()) in {
+            str(Path(c).resolve()) for c in chain}:
+        raise ConfigError(f"{path}: 'extends' loops: {' -> '.join((*chain, str(parent_path)))}")
+    base = read_toml(parent_path, chain)
     return _merge(base, data)
 
 

@@ -15,20 +15,13 @@ import numpy as np
 
 from lapctl.config.load import load_config
 from lapctl.config.models import LapctlConfig
-from lapctl.exceptions import ConfigError, LapctlError
-
-_REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-_PACKAGE_DATA = Path(__file__).resolve().parents[1] / "data"
+from lapctl.exceptions import LapctlError
+from lapctl.resources import packaged_file
 
 
 def default_config_path() -> Path:
-    """The embedded default config ``sim.toml`` (package data, else the source tree's configs/)."""
-    for d in (_PACKAGE_DATA, _REPO_CONFIGS):
-        p = d / "sim.toml"
-        if p.is_file():
-            return p
-    raise ConfigError(f"the embedded default sim.toml was found neither in {_PACKAGE_DATA} "
-                      f"nor in {_REPO_CONFIGS}; pass --config FILE")
+    """The embedded default config: the packaged ``configs/sim.toml`` (:mod:`lapctl.resources`)."""
+    return packaged_file("sim.toml")
 
 
 def load(path: str | Path | None) -> tuple[LapctlConfig, Path, bool]:

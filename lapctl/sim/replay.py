@@ -1,8 +1,11 @@
 """Recorded instrument motion: EndoVis'15 2-D pose labels and CSV files of 3-D tip paths.
 
-EndoVis: ``train<N>_labels.json`` is a list with one entry per video frame (25 fps, about one in
-five labelled): ``{"filename": ".../img_000123_raw.png", "annotations": [{"class": "HeadPoint",
-"id": "tool1", "x": .., "y": ..}, ...]}``. The camera was static, so the pixel motion is the
+EndoVis, two forms of the same labels. The original ``train<N>_labels.json`` is a list with one
+entry per video frame (25 fps, about one in five labelled): ``{"filename": ".../img_000123_raw.png",
+"annotations": [{"class": "HeadPoint", "id": "tool1", "x": .., "y": ..}, ...]}``. The compact
+``train<N>.csv`` lapctl ships (``configs/scenarios/data/endovis15-pose``, written by
+``tools/endovis_to_csv.py`` without loss) has one row per labelled point:
+``frame,tool,point,x_px,y_px,occluded``. The camera was static, so the pixel motion is the
 instrument's own.
 """
 
@@ -27,6 +30,7 @@ Array = NDArray[np.float64]
 
 _FRAME_RE = re.compile(r"img_(\d+)")
 CSV_COLUMNS = ("t_s", "tool", "x_m", "y_m", "z_m")
+ENDOVIS_CSV_COLUMNS = ("frame", "tool", "point", "x_px", "y_px", "occluded")
 
 
 @dataclass(frozen=True)
@@ -39,28 +43,36 @@ class EndoVisTrack:
 
 
 def endovis_labels_file(data_path: Path, sequence: int) -> Path:
-    """The labels JSON of ``sequence`` under ``data_path`` (a dataset dir, labels dir or the file)."""
+    """The labels of ``sequence`` under ``data_path``: the file itself, else in the directory
+    ``train<N>.csv`` (packaged form), ``train_labels/train<N>_labels.json`` or
+    ``train<N>_labels.json`` (the original dataset)."""
     p = Path(data_path)
     if not p.exists():
         raise ConfigError(
             f"EndoVis data not found at {p}: set the instrument's data_path in the scenario "
-            f"or the environment variable {ENDOVIS_ENV} to the endovis15-pose directory"
+            f"or the environment variable {ENDOVIS_ENV} to an endovis15-pose directory "
+            "(unset, the tracks lapctl carries are used)"
         )
     if p.is_file():
         return p
-    name = f"train{sequence}_labels.json"
-    for cand in (p / "train_labels" / name, p / name):
+    json_name = f"train{sequence}_labels.json"
+    cands = (p / f"train{sequence}.csv", p / "train_labels" / json_name, p / json_name)
+    for cand in cands:
         if cand.is_file():
             return cand
-    raise ConfigError(f"EndoVis labels {name} not found in {p} (nor in {p / 'train_labels'})")
+    raise ConfigError(f"EndoVis labels of sequence {sequence} not found in {p} "
+                      f"(looked for {', '.join(c.name if c.parent == p else str(c.relative_to(p)) for c in cands)})")
 
 
 def load_endovis_track(path: Path, tool: str, point: str = "HeadPoint") -> EndoVisTrack:
     """Labelled positions of ``tool``'s ``point`` (``clasper_mean``: mean of the two clasper points).
 
-    Frames labelled twice are averaged. Raises :class:`ConfigError` on unreadable data or when the
-    tool has fewer than two labelled frames.
+    ``path`` is a ``.csv`` (packaged form) or the original JSON. Frames labelled twice are averaged.
+    Raises :class:`ConfigError` on unreadable data or when the tool has fewer than two labelled
+    frames.
     """
+    if Path(path).suffix == ".csv":
+        return _track_from_points(path, _endovis_csv_points(path, tool), tool, point)
     try:
         entries = json.loads(Path(path).read_text(encoding="utf-8"))
     except OSError as e:
@@ -69,7 +81,7 @@ def load_endovis_track(path: Path, tool: str, point: str = "HeadPoint") -> EndoV
         raise ConfigError(f"{path}: not valid JSON: {e}") from e
     if not isinstance(entries, list):
         raise ConfigError(f"{path}: expected a JSON list of frames")
-    per_frame: dict[int, list[tuple[float, float]]] = {}
+    frames_pts: list[tuple[int, dict[str, tuple[float, float]]]] = []
     for k, entry in enumerate(entries):
         try:
             m = _FRAME_RE.search(str(entry["filename"]))
@@ -78,7 +90,6 @@ def load_endovis_track(path: Path, tool: str, point: str = "HeadPoint") -> EndoV
             raise ConfigError(f"{path}: entry {k} is not a frame record") from e
         if m is None or not anns:
             continue
-        frame = int(m.group(1))
         pts: dict[str, tuple[float, float]] = {}
         for a in anns:
             if not isinstance(a, dict) or a.get("id") != tool:
@@ -89,6 +100,46 @@ def load_endovis_track(path: Path, tool: str, point: str = "HeadPoint") -> EndoV
                 continue
             if math.isfinite(xy[0]) and math.isfinite(xy[1]):
                 pts[str(a.get("class"))] = xy
+        frames_pts.append((int(m.group(1)), pts))
+    return _track_from_points(path, frames_pts, tool, point)
+
+
+def _endovis_csv_points(path: Path, tool: str) -> list[tuple[int, dict[str, tuple[float, float]]]]:
+    """``(frame, {point: (x, y)})`` of ``tool`` from a packaged ``train<N>.csv``, in file order."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as e:
+        raise ConfigError(f"cannot read EndoVis labels {path}: {e.strerror}") from e
+    reader = csv.reader(ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#"))
+    header = next(reader, None)
+    if header is None or [h.strip() for h in header[:5]] != list(ENDOVIS_CSV_COLUMNS[:5]):
+        raise ConfigError(f"{path}: expected the columns {','.join(ENDOVIS_CSV_COLUMNS)}")
+    # A point repeated for a frame starts another record of it (the converter keeps one label per
+    # point and record), averaged like a frame recorded twice in the JSON.
+    records: list[tuple[int, dict[str, tuple[float, float]]]] = []
+    last: dict[int, dict[str, tuple[float, float]]] = {}
+    for lineno, row in enumerate(reader, start=2):
+        try:
+            frame, tid, cls = int(row[0]), row[1].strip(), row[2].strip()
+            xy = (float(row[3]), float(row[4]))
+        except (IndexError, ValueError) as e:
+            raise ConfigError(f"{path}: line {lineno}: not a label row ({e})") from e
+        if tid != tool:
+            continue
+        rec = last.get(frame)
+        if rec is None or cls in rec:
+            rec = last[frame] = {}
+            records.append((frame, rec))
+        rec[cls] = xy
+    return [(f, {c: xy for c, xy in r.items() if math.isfinite(xy[0]) and math.isfinite(xy[1])})
+            for f, r in records]
+
+
+def _track_from_points(
+    path: Path, frames_pts: list[tuple[int, dict[str, tuple[float, float]]]], tool: str, point: str
+) -> EndoVisTrack:
+    per_frame: dict[int, list[tuple[float, float]]] = {}
+    for frame, pts in frames_pts:
         if point == "clasper_mean":
             if "LeftClasperPoint" in pts and "RightClasperPoint" in pts:
                 lx, ly = pts["LeftClasperPoint"]
@@ -182,6 +233,7 @@ def csv_path(spec: CsvInstrument) -> SampledPath:
 
 __all__ = [
     "CSV_COLUMNS",
+    "ENDOVIS_CSV_COLUMNS",
     "EndoVisTrack",
     "csv_path",
     "endovis_labels_file",

@@ -25,9 +25,11 @@ from lapctl.config.models import (
     Vec3,
 )
 from lapctl.exceptions import ConfigError
+from lapctl.resources import configs_dir, resolve_ref
 
 ENDOVIS_ENV = "LAPCTL_ENDOVIS_DIR"
-ENDOVIS_DEFAULT_DIR = Path("/work/shared/data/endovis15-pose")
+# The EndoVis'15 tracks lapctl carries (configs/scenarios/data/endovis15-pose, MIT licence).
+ENDOVIS_PACKAGED = "lapctl:scenarios/data/endovis15-pose"
 
 Frame = Literal["camera_home", "base"]
 Probability01 = Annotated[float, Field(ge=0.0, le=1.0)]
@@ -88,9 +90,11 @@ class ScriptedInstrument(Strict):
 class EndoVisInstrument(Strict):
     """Real recorded 2-D instrument motion (EndoVis'15 pose labels), back-projected to 3-D.
 
-    ``data_path``: the dataset directory (holding ``train_labels/``), a labels directory, or one
-    ``train<N>_labels.json`` file; absolute or relative to the scenario file. Unset: the environment
-    variable ``LAPCTL_ENDOVIS_DIR``, else ``/work/shared/data/endovis15-pose``.
+    ``data_path``: the packaged tracks (``train<N>.csv``, see
+    ``configs/scenarios/data/endovis15-pose/README.md``), the original dataset directory (holding
+    ``train_labels/``), a labels directory, or one ``train<N>_labels.json`` / ``train<N>.csv`` file;
+    absolute, relative to the scenario file, or ``"lapctl:<path>"``. Unset: the environment variable
+    ``LAPCTL_ENDOVIS_DIR``, else the packaged tracks.
     ``time_scale`` > 1 plays the recording faster. ``start_s`` skips into the labelled part.
     """
 
@@ -277,7 +281,8 @@ class SensorSpec(Strict):
 class Scenario(Strict):
     """A closed-loop simulation scenario (DESIGN section 10).
 
-    ``config``: the base lapctl config, relative to the scenario file. ``anchor = "view"`` places the
+    ``config``: the base lapctl config, relative to the scenario file or ``"lapctl:<name>"`` (the
+    loader makes it an absolute path). ``anchor = "view"`` places the
     scene so that the TRUE camera at the start pose sees exactly what the nominal model's camera
     would (with 10% DH error the true camera sits centimetres away, and a scene fixed in ``base``
     would start out of view); ``"absolute"`` takes base-frame coordinates literally in the true plant.
@@ -286,7 +291,7 @@ class Scenario(Strict):
 
     name: str = ""
     description: str = ""
-    config: Path = Path("../default.toml")
+    config: Path = Path("lapctl:default.toml")
     duration_s: PositiveFloat | None = None
     plant_substep_s: PositiveFloat = 0.001
     anchor: Literal["view", "absolute"] = "view"
@@ -338,21 +343,17 @@ class Scenario(Strict):
                 return t
         raise KeyError(target_id)
 
-    def resolve(self, path: Path) -> Path:
-        """``path`` made absolute against the scenario file's directory."""
-        if path.is_absolute() or self.source_dir is None:
-            return path
-        return (self.source_dir / path).resolve()
+    def resolve(self, path: str | Path) -> Path:
+        """``path`` made absolute against the scenario file's directory (``lapctl:`` = packaged)."""
+        return resolve_ref(path, self.source_dir)
 
 
 # --------------------------------------------------------------------------- loading
 
 
 def scenario_dirs() -> list[Path]:
-    """Where scenario names are looked up: ``./configs/scenarios``, then beside the package."""
-    # This file is lapctl/sim/scenario.py: the repository (or install prefix) is two levels up.
-    pkg_root = Path(__file__).resolve().parents[2]
-    out = [Path.cwd() / "configs" / "scenarios", pkg_root / "configs" / "scenarios"]
+    """Where scenario names are looked up: ``./configs/scenarios``, then the packaged ones."""
+    out = [Path.cwd() / "configs" / "scenarios", configs_dir() / "scenarios"]
     seen: list[Path] = []
     for d in out:
         if d.resolve() not in [s.resolve() for s in seen]:
@@ -422,7 +423,7 @@ def _resolve_paths(scn: Scenario) -> Scenario:
         elif isinstance(inst, EndoVisInstrument):
             if inst.data_path is None:
                 env = os.environ.get(ENDOVIS_ENV)
-                dp = Path(env) if env else ENDOVIS_DEFAULT_DIR
+                dp = Path(env).expanduser() if env else resolve_ref(ENDOVIS_PACKAGED, None)
             else:
                 dp = scn.resolve(inst.data_path)
             inst = inst.model_copy(update={"data_path": dp})
@@ -454,8 +455,8 @@ def scenario_with(scn: Scenario, **updates: object) -> Scenario:
 
 
 __all__ = [
-    "ENDOVIS_DEFAULT_DIR",
     "ENDOVIS_ENV",
+    "ENDOVIS_PACKAGED",
     "CableElasticity",
     "CsvInstrument",
     "DHPerturbation",

@@ -109,8 +109,12 @@ def test_relative_paths_inside_resolve_against_the_loaded_file(tmp_path: Path,
 def test_extends_errors(tmp_path: Path) -> None:
     a = _write(tmp_path / "a.toml", 'extends = "b.toml"\n')
     _write(tmp_path / "b.toml", 'extends = "a.toml"\n')
-    with pytest.raises(ConfigError, match="'extends' nests deeper than 8 files"):
+    with pytest.raises(ConfigError, match=r"'extends' loops: .*a\.toml -> .*b\.toml -> .*a\.toml"):
         load_config(a)
+    for k in range(10):
+        _write(tmp_path / f"n{k}.toml", f'extends = "n{k + 1}.toml"\n')
+    with pytest.raises(ConfigError, match="'extends' nests deeper than 8 files"):
+        load_config(tmp_path / "n0.toml")
     bad_type = _write(tmp_path / "c.toml", "extends = 3\n")
     with pytest.raises(ConfigError) as ei:
         load_config(bad_type)
@@ -118,6 +122,44 @@ def test_extends_errors(tmp_path: Path) -> None:
     missing = _write(tmp_path / "d.toml", 'extends = "nowhere.toml"\n')
     with pytest.raises(ConfigError, match=r"cannot read config file .*nowhere\.toml"):
         load_config(missing)
+
+
+def test_extends_error_names_the_whole_chain(tmp_path: Path) -> None:
+    """A copied file whose extends no longer resolves: the message says the path came from
+    extends, through which files, and how to name the packaged default."""
+    top = _write(tmp_path / "site" / "robot.toml", 'extends = "mid.toml"\n')
+    mid = _write(tmp_path / "site" / "mid.toml", 'extends = "default.toml"\n')
+    with pytest.raises(ConfigError) as ei:
+        load_config(top)
+    text = str(ei.value)
+    missing = tmp_path / "site" / "default.toml"
+    assert text.startswith(f"cannot read config file {missing}: No such file or directory")
+    assert f"(reached through extends: {top} -> {mid} -> {missing})" in text
+    assert 'extends = "lapctl:default.toml"' in text
+    bad = _write(tmp_path / "site" / "bad.toml", 'extends = "mid2.toml"\n')
+    _write(tmp_path / "site" / "mid2.toml", "[fov\n")
+    with pytest.raises(ConfigError, match=r"mid2\.toml: not valid TOML: .*reached through extends: .*bad\.toml -> .*mid2\.toml"):
+        load_config(bad)
+
+
+def test_extends_a_packaged_file(tmp_path: Path, default_config_path: Path) -> None:
+    """extends = "lapctl:default.toml" works from any directory and equals the file itself."""
+    f = _write(tmp_path / "anywhere" / "mine.toml",
+               'extends = "lapctl:default.toml"\n[fov]\nradius_px = 400.0\n')
+    cfg = load_config(f)
+    base = load_config(default_config_path)
+    assert cfg.fov.radius_px == 400.0
+    assert cfg.fov.comfort_radius_px == base.fov.comfort_radius_px
+    assert cfg.robot == base.robot
+    # The packaged sim.toml extends the packaged default too, so a copy of it works anywhere.
+    sim_copy = _write(tmp_path / "copy" / "sim.toml",
+                      (default_config_path.parent / "sim.toml").read_text())
+    assert load_config(sim_copy).adapter.name == "sim"  # type: ignore[union-attr]
+    for ref, msg in (("lapctl:nope.toml", r"lapctl has no packaged file 'nope\.toml' \(it has: .*default\.toml"),
+                     ("lapctl:../x.toml", "give a path inside lapctl's configs/")):
+        g = _write(tmp_path / "g.toml", f'extends = "{ref}"\n')
+        with pytest.raises(ConfigError, match=msg):
+            load_config(g)
 
 
 def test_validation_error_names_the_file_and_paths(tmp_path: Path, base_file: Path) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +11,7 @@ import pytest
 from lapctl.camera import PinholeCamera
 from lapctl.config import LapctlConfig
 from lapctl.exceptions import ConfigError
+from lapctl.resources import configs_dir
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.replay import (
     csv_path,
@@ -21,7 +22,6 @@ from lapctl.sim.replay import (
     load_tip_csv,
 )
 from lapctl.sim.scenario import (
-    ENDOVIS_DEFAULT_DIR,
     ENDOVIS_ENV,
     CsvInstrument,
     EndoVisInstrument,
@@ -29,17 +29,23 @@ from lapctl.sim.scenario import (
     load_scenario_config,
 )
 from tests.sim.helpers import make_scenario
+from tools.endovis_to_csv import convert
 
-ENDOVIS_DIR = Path(os.environ.get(ENDOVIS_ENV, str(ENDOVIS_DEFAULT_DIR)))
-needs_endovis = pytest.mark.skipif(
-    not (ENDOVIS_DIR / "train_labels").is_dir(), reason=f"EndoVis data not at {ENDOVIS_DIR}"
-)
+# The EndoVis'15 tracks lapctl carries (packaged CSV form of the original labels).
+ENDOVIS_DIR = configs_dir() / "scenarios" / "data" / "endovis15-pose"
 
 
-@needs_endovis
+def test_endovis_data_ships_with_licence() -> None:
+    for n in (1, 2, 3, 4):
+        assert (ENDOVIS_DIR / f"train{n}.csv").is_file()
+    assert "MIT License" in (ENDOVIS_DIR / "LICENSE").read_text()
+    readme = (ENDOVIS_DIR / "README.md").read_text()
+    assert "EndoVisPoseAnnotation" in readme and "Du et al." in readme
+
+
 def test_endovis_reads_the_real_labels() -> None:
     f = endovis_labels_file(ENDOVIS_DIR, 1)
-    assert f == ENDOVIS_DIR / "train_labels" / "train1_labels.json"
+    assert f == ENDOVIS_DIR / "train1.csv"
     tr = load_endovis_track(f, "tool1", "HeadPoint")
     # train1: 210 labelled frames, every fifth frame from 60.
     assert len(tr.frames) == 210
@@ -52,7 +58,6 @@ def test_endovis_reads_the_real_labels() -> None:
     assert not np.allclose(both.s_px, tr.s_px)
 
 
-@needs_endovis
 def test_endovis_repeated_frame_is_averaged() -> None:
     # train2 labels one frame twice for tool1: 241 HeadPoint records on 240 frames.
     tr = load_endovis_track(endovis_labels_file(ENDOVIS_DIR, 2), "tool1", "HeadPoint")
@@ -67,7 +72,6 @@ def test_endovis_pixel_mapping(cfg: LapctlConfig) -> None:
     np.testing.assert_allclose(s, [[640, 512], [1280, 1024], [0, 0]])
 
 
-@needs_endovis
 def test_endovis_path_back_projected(cfg: LapctlConfig) -> None:
     cam = PinholeCamera.from_config(cfg.camera)
     spec = EndoVisInstrument(
@@ -92,8 +96,58 @@ def test_missing_endovis_data_is_a_clear_error(cfg: LapctlConfig, tmp_path: Path
     with pytest.raises(ConfigError, match=f"EndoVis data not found at .*nowhere.*{ENDOVIS_ENV}"):
         SimPlant(cfg, scn, seed=0)
     (tmp_path / "empty").mkdir()
-    with pytest.raises(ConfigError, match=r"train1_labels\.json not found"):
+    with pytest.raises(ConfigError, match=r"sequence 1 not found .*train1\.csv.*train1_labels\.json"):
         endovis_labels_file(tmp_path / "empty", 1)
+
+
+def _entry(frame: int, anns: list[tuple[str, str, float, float]]) -> dict[str, object]:
+    return {"filename": f"/x/img_{frame:06d}_raw.png", "class": "image",
+            "annotations": [{"class": c, "id": t, "x": x, "y": y} for t, c, x, y in anns]}
+
+
+def test_endovis_json_and_packaged_csv_agree(tmp_path: Path) -> None:
+    """The original JSON form and the CSV written by tools/endovis_to_csv.py give one track:
+    unlabelled frames skipped, a point labelled twice in a record keeps the last label, a frame
+    recorded twice is averaged, the other tool and non-finite labels are ignored."""
+    entries = [
+        _entry(1, []),
+        _entry(5, [("tool1", "HeadPoint", 1.0, 2.0), ("tool1", "HeadPoint", 3.0, 4.0),
+                   ("tool2", "HeadPoint", 9.0, 9.0),
+                   ("tool1", "LeftClasperPoint", 0.0, 0.0),
+                   ("tool1", "RightClasperPoint", 2.0, 4.0)]),
+        _entry(10, [("tool1", "HeadPoint", 0.1 + 0.2, 7.25)]),
+        _entry(10, [("tool1", "HeadPoint", 1.0, 1.25)]),
+        _entry(15, [("tool1", "HeadPoint", float("nan"), 1.0),
+                    ("tool1", "LeftClasperPoint", 1.0, 1.0),
+                    ("tool1", "RightClasperPoint", 3.0, 3.0)]),
+        _entry(20, [("tool1", "HeadPoint", 5.0, 6.0)]),
+    ]
+    src = tmp_path / "train_labels" / "train7_labels.json"
+    src.parent.mkdir()
+    src.write_text(json.dumps(entries))
+    dst = tmp_path / "train7.csv"
+    assert convert(src, dst) == 10
+    a = load_endovis_track(endovis_labels_file(tmp_path / "train_labels", 7), "tool1")
+    b = load_endovis_track(endovis_labels_file(tmp_path, 7), "tool1")
+    assert b.source == dst
+    np.testing.assert_array_equal(a.frames, [5, 10, 20])
+    np.testing.assert_array_equal(a.s_px, [[3.0, 4.0], [0.5 * (0.1 + 0.2 + 1.0), 4.25], [5.0, 6.0]])
+    np.testing.assert_array_equal(b.frames, a.frames)
+    np.testing.assert_array_equal(b.s_px, a.s_px)
+    ca = load_endovis_track(src, "tool1", "clasper_mean")
+    cb = load_endovis_track(dst, "tool1", "clasper_mean")
+    np.testing.assert_array_equal(ca.frames, [5, 15])
+    np.testing.assert_array_equal(cb.s_px, ca.s_px)
+
+
+def test_endovis_bad_csv(tmp_path: Path) -> None:
+    f = tmp_path / "train1.csv"
+    f.write_text("a,b,c\n")
+    with pytest.raises(ConfigError, match="expected the columns frame,tool,point"):
+        load_endovis_track(f, "tool1")
+    f.write_text("frame,tool,point,x_px,y_px,occluded\n5,tool1,HeadPoint,abc,1,0\n")
+    with pytest.raises(ConfigError, match="line 2: not a label row"):
+        load_endovis_track(f, "tool1")
 
 
 def test_endovis_bad_json(tmp_path: Path) -> None:
@@ -106,7 +160,6 @@ def test_endovis_bad_json(tmp_path: Path) -> None:
         load_endovis_track(f, "tool1")
 
 
-@needs_endovis
 def test_endovis_scenario_runs(cfg: LapctlConfig) -> None:
     scn = load_scenario("endovis-replay")
     plant = SimPlant(load_scenario_config(scn), scn, seed=0, nominal=True)

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from lapctl.exceptions import ConfigError
+from lapctl.resources import configs_dir
 from lapctl.sim.scenario import (
     ENDOVIS_ENV,
     CsvInstrument,
@@ -124,7 +125,8 @@ def test_endovis_path_defaults_to_env(tmp_path: Path, monkeypatch: pytest.Monkey
     monkeypatch.delenv(ENDOVIS_ENV)
     inst = load_scenario(f).instruments[0]
     assert isinstance(inst, EndoVisInstrument)
-    assert inst.data_path == Path("/work/shared/data/endovis15-pose")
+    assert inst.data_path == configs_dir() / "scenarios" / "data" / "endovis15-pose"
+    assert (inst.data_path / "train4.csv").is_file()
 
 
 def test_endovis_relative_data_path(tmp_path: Path) -> None:
