@@ -5,7 +5,7 @@ robot driver and vision node would: ``in/joint_state`` every step, ``in/keypoint
 ``in/instruments``) when a camera frame is delivered, ``in/target`` on change and once a second.
 Frames keep their capture stamp (plant latency included) mapped onto the wall clock.
 Commands are honoured until their ``valid_until_ns``: when no fresh command arrives the arm
-halts by itself, as the robot side must (DESIGN section 7). The runner also scores the
+halts by itself, as the robot side must (docs/method.md section 7). The runner also scores the
 ground truth (FoVSR, AVSS on the true, noise-free tracked point) for the end summary.
 
 :class:`SimAdapter` runs it in-process beside the daemon (commands through :meth:`write`, its own

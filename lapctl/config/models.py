@@ -232,7 +232,7 @@ class LoopConfig(Strict):
 
 
 class WatchdogConfig(Strict):
-    """Safety supervisor limits (DESIGN section 7). No defaults: each must be written down."""
+    """Safety supervisor limits (docs/method.md section 7). No defaults: each must be written down."""
 
     # Bounded above (issue 11): timeouts <= MAX_WATCHDOG_S, validity <= MAX_VALIDITY_S.
     keypoint_timeout_s: WatchdogSeconds

@@ -529,7 +529,7 @@ class Controller:
 
         A sample spans from an anchor frame to the first frame at least
         ``gp.min_sample_interval_s`` later (several camera frames: per-frame differences of
-        noisy detections would teach the GP the noise, DESIGN section 12):
+        noisy detections would teach the GP the noise, docs/method.md section 6):
         ``y = (z_b - z_a - sum dt J_s u - T s_dot_inst) / T`` [f-units/s], ``z = [s_a; mean u; q]``.
         """
         anchor = self._anchor

@@ -5,7 +5,7 @@ the residual samples the controller forms between camera frames.
 loop, so the excitation passes the same supervisor, watchdog rules and safety filter as any
 command. It still runs the real :class:`lapctl.controller.Controller` on every cycle for its
 estimation and its residual-sample formation (the exact online definition of ``z`` and ``y``,
-DESIGN section 6), and collects every sample that controller hands to its GP.
+docs/method.md section 6), and collects every sample that controller hands to its GP.
 
 Excitation: per joint ``u_j(t) = a_j w(t) sin(2 pi f_j t + phi_j)``, ``a_j`` a fraction of the
 joint's velocity limit, distinct frequencies, a raised-cosine fade ``w`` in and out. Position

@@ -1,6 +1,6 @@
 """The daemon: one Zenoh session, the fixed-rate loop, the supervisor, the filter, the adapter.
 
-Each tick (DESIGN section 7): poll the input subscribers and the ``ctl`` queryable, step the
+Each tick (docs/method.md section 7): poll the input subscribers and the ``ctl`` queryable, step the
 controller, let the supervisor apply the watchdog rules, pass the command through the safety
 filter, write it to the adapter, publish it (``out/joint_velocity``), and every
 ``1 / status_rate_hz`` publish ``out/status``. An exception ends the cycle, never the loop: the

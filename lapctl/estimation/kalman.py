@@ -13,7 +13,7 @@ Array = NDArray[np.float64]
 
 
 class ImagePointFilter:
-    """Constant-velocity filter, state ``[s; s_dot_inst]`` in f-units (DESIGN section 5).
+    """Constant-velocity filter, state ``[s; s_dot_inst]`` in f-units (docs/method.md section 5).
 
     ``s`` is the tracked point relative to the FoV centre divided by the focal length;
     ``s_dot_inst`` its own image velocity (the instrument's motion). Each cycle

@@ -1,4 +1,4 @@
-"""The virtual point of two instrument tips and the target (experiment section, DESIGN 5)."""
+"""The virtual point of two instrument tips and the target (experiment section, docs/method.md section 5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Evaluation metrics of the paper's section IV (DESIGN section 10).
+"""Evaluation metrics of the paper's section IV (docs/method.md section 8).
 
 Image trajectories are arrays ``(K, 2)`` [px] sampled once per control cycle, NaN where the point
 has no projection (behind the camera). Distances are reported in units of the FoV radius ``r``.

@@ -1,7 +1,7 @@
 """Closed-loop evaluation: the controller and the simulated plant in lockstep, faster than real time.
 
 Per strategy and seed, two runs with the same instrument motion: the disturbed plant and its
-nominal (undisturbed) twin; the metrics compare them (DESIGN section 10). One plant step per
+nominal (undisturbed) twin; the metrics compare them (docs/method.md section 8). One plant step per
 controller cycle (``1 / loop.rate_hz``); sim time is the controller's clock.
 """
 

@@ -31,7 +31,7 @@ def se_kernel(
 ) -> Array:
     """Kernel matrix ``K`` (m, k), ``K_ij = sigma_f^2 exp(-(a_i - b_j)^T L^-1 (a_i - b_j) / 2)``.
 
-    Paper eq. ``kk`` with ``L = diag(l_1^2, ..., l_D^2)`` (DESIGN section 6): ``A`` (m, D),
+    Paper eq. ``kk`` with ``L = diag(l_1^2, ..., l_D^2)`` (docs/method.md section 6): ``A`` (m, D),
     ``B`` (k, D), ``signal_variance`` = ``sigma_f^2`` in the output's units squared,
     ``length_scales`` (D,) (or a scalar for all inputs) in the inputs' units. The same
     convention as scikit-learn's ``ConstantKernel(sigma_f^2) * RBF(l)``.

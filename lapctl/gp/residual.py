@@ -1,4 +1,4 @@
-"""GP model of the prediction residual (paper eqs. ``EQy``, ``EQgp``; DESIGN section 6).
+"""GP model of the prediction residual (paper eqs. ``EQy``, ``EQgp``; docs/method.md section 6).
 
 Input ``z`` (D,) as listed by ``GPConfig.features`` (``s~`` [f-units], ``u`` joint velocities,
 ``q`` joint positions); output ``y`` (2,), the residual image velocity [1/s] in f-units. Both

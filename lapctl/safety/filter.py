@@ -1,6 +1,6 @@
 """The last stage before the adapter: nothing non-finite or out of limits leaves it.
 
-Order (DESIGN section 7): finite check, scale the whole vector to the velocity limits (keeps the
+Order (docs/method.md section 7): finite check, scale the whole vector to the velocity limits (keeps the
 direction), limit the change from the previous command to ``qdd_max * period`` (keeps the
 direction of the change), then stop motion toward any joint limit that the command would cross
 (also applied before the rate limit, so that it ramps toward a reachable command).

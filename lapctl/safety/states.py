@@ -7,7 +7,7 @@ from enum import StrEnum
 
 
 class SupervisorState(StrEnum):
-    """DESIGN section 7: only ``active`` lets a nonzero command through."""
+    """docs/method.md section 7: only ``active`` lets a nonzero command through."""
 
     IDLE = "idle"      # no autonomy, zero velocity
     ACTIVE = "active"  # autonomy: the controller's command goes (through the safety filter)

@@ -1,4 +1,4 @@
-"""The safety supervisor: the state machine and every watchdog rule of DESIGN section 7.
+"""The safety supervisor: the state machine and every watchdog rule of docs/method.md section 7.
 
 One :meth:`Supervisor.evaluate` per loop cycle, after the controller has stepped, decides whether
 the controller's command may go (only in ``active``, and never within the minimum number of stop

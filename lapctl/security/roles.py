@@ -1,6 +1,6 @@
 """The roles of a lapctl deployment and what each may do on the Zenoh fabric: the one place.
 
-Keys are relative to the root ``lapctl/<robot.name>`` (DESIGN section 8). A node's role is the
+Keys are relative to the root ``lapctl/<robot.name>`` (docs/wire.md). A node's role is the
 common name (CN) of its certificate (:mod:`lapctl.security.certs`). :func:`access_control_config`
 turns :data:`ROLES` into Zenoh 1.x ``access_control`` for the controller's router, which every
 other node connects to; anything not granted here is denied.

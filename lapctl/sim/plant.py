@@ -514,7 +514,7 @@ class SimPlant:
                 return None, None
             s = tips_px[tool]
             return (float(s[0]), float(s[1])), tips_d[tool]
-        # The same weighting the controller's estimator applies (DESIGN section 5).
+        # The same weighting the controller's estimator applies (docs/method.md section 5).
         used = {k: (v, tips_d[k]) for k, v in tips_px.items() if k in scn.tracked_tools}
         tgt = None if s_tgt is None or d_tgt is None else (s_tgt, d_tgt)
         est = self.cfg.estimator

@@ -146,7 +146,7 @@ class TargetSpec(Strict):
 
 
 class TrackedSpec(Strict):
-    """The point the camera keeps in view (DESIGN section 5).
+    """The point the camera keeps in view (docs/method.md section 5).
 
     ``tip``: the tip of ``tip_id``. ``virtual``: ``p_v = sum w_j p_j + w_l p_l`` over the tips of
     ``tools`` (default: every instrument) and the current target; ``tip_id`` is the active tool
@@ -279,7 +279,7 @@ class SensorSpec(Strict):
 
 
 class Scenario(Strict):
-    """A closed-loop simulation scenario (DESIGN section 10).
+    """A closed-loop simulation scenario (docs/method.md section 8).
 
     ``config``: the base lapctl config, relative to the scenario file or ``"lapctl:<name>"`` (the
     loader makes it an absolute path). ``anchor = "view"`` places the

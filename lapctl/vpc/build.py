@@ -81,7 +81,7 @@ def tracking_terms(p: VpcParams, x: VpcInputs, S0: Array) -> tuple[Array, Array,
 
 
 def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
-    """The dense QP of one cycle over ``[U (n Nc); eps (Np)]`` (DESIGN section 4).
+    """The dense QP of one cycle over ``[U (n Nc); eps (Np)]`` (docs/method.md section 3).
 
     Cost: tracking (EQ11) + effort + slack. Rows: joint limits over the horizon, acceleration
     limits, and per preset the CBF (EQ114 / EQcbc_sigma) and state chance rows (EQcc_state).

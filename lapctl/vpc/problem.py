@@ -1,6 +1,6 @@
 """Data of one VPC cycle and the dense QP it becomes.
 
-Working units (DESIGN section 2): image points are pixels relative to the FoV centre divided
+Working units (docs/method.md section 1): image points are pixels relative to the FoV centre divided
 by the mean focal length ``f`` ("f-units"); joint velocities in rad/s; time in s.
 """
 

@@ -1,4 +1,4 @@
-"""Wire contract, schema version 1 (DESIGN section 8): keys, msgpack encoders and decoders."""
+"""Wire contract, schema version 1 (docs/wire.md): keys, msgpack encoders and decoders."""
 
 from lapctl.wire.decode import (
     INPUT_PARSERS,

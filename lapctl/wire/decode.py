@@ -1,4 +1,4 @@
-"""Decoders of schema v1 (DESIGN section 8): bytes in, typed values or :class:`WireDecodeError` out.
+"""Decoders of schema v1 (docs/wire.md): bytes in, typed values or :class:`WireDecodeError` out.
 
 Every decoder checks the msgpack framing, the envelope (``v``, ``seq``, ``stamp_ns``), each
 field's presence and type (bools are not numbers), finiteness, array sizes against the schema
@@ -239,7 +239,7 @@ def parse_instruments(msg: Msg, limits: WireLimits) -> Envelope[InstrumentTips]:
 def parse_target(msg: Msg, limits: WireLimits) -> Envelope[Target]:
     """``in/target``: ``id``, ``p: [x, y, z]`` in ``base`` [m] or ``uv: [u, v]`` [px], ``phase``.
 
-    The image point is ``uv``, not top-level ``u``/``v`` as DESIGN section 8 first wrote it:
+    The image point is ``uv``, not top-level ``u``/``v`` as the first draft of the contract wrote it:
     a top-level ``v`` is the schema version of every message.
     """
     tid = _text(_get(msg, "id"), "id")

@@ -1,4 +1,4 @@
-"""Zenoh key expressions of the wire contract (DESIGN section 8), under ``lapctl/<robot>``."""
+"""Zenoh key expressions of the wire contract (docs/wire.md), under ``lapctl/<robot>``."""
 
 from __future__ import annotations
 

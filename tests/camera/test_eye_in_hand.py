@@ -1,4 +1,4 @@
-"""EyeInHand: camera pose, the camera-frame Jacobian ``J_r`` (DESIGN section 3) and the image
+"""EyeInHand: camera pose, the camera-frame Jacobian ``J_r`` (docs/method.md section 2) and the image
 Jacobian ``J_s = L_s J_r`` (EQ4) against finite differences of projecting a fixed 3-D point."""
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def test_camera_jacobian_matches_finite_differences_of_camera_twist(
 def test_image_jacobian_matches_projection_of_fixed_point(
     cfg: LapctlConfig, eye: EyeInHand, q_home: np.ndarray
 ) -> None:
-    # The classic frame-bug test (DESIGN section 3): fix 3-D points in view, move one joint by
+    # The classic frame-bug test (docs/method.md section 2): fix 3-D points in view, move one joint by
     # +-h, re-project, compare with J_s = L_s(s, d) J_r(q).
     T_he = make_transform(rot_x(0.25), [0.0, 0.01, 0.35])
     rotated = EyeInHand(eye.arm, T_he, eye.camera)

@@ -1,4 +1,4 @@
-"""ImagePointFilter (DESIGN section 5): constant-velocity Kalman filter on the tracked image point
+"""ImagePointFilter (docs/method.md section 5): constant-velocity Kalman filter on the tracked image point
 with the camera displacement as control input, latency-compensated updates, coasting."""
 
 from __future__ import annotations

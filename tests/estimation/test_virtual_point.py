@@ -1,4 +1,4 @@
-"""virtual_point (experiment section, DESIGN section 5): weights, renormalization, target law."""
+"""virtual_point (experiment section, docs/method.md section 5): weights, renormalization, target law."""
 
 from __future__ import annotations
 

@@ -1,12 +1,12 @@
 """The table of faults: what each one sends or does, what the daemon must show, how it recovers.
 
-One entry per fault class of issue 5 (DESIGN sections 7 and 8). The same table drives the fault
+One entry per fault class of issue 5 (docs/method.md section 7 and docs/wire.md). The same table drives the fault
 suite (``tests/faults/test_inputs.py``, ``test_injected.py``), the soak (``scripts/soak.py``)
 and the table in ``docs/reliability.md``. An entry's ``inject`` acts on a :class:`Rig` (the bench of the tests or
 the soak's relay) and returns an :class:`Injected`: when the cause began and ended, and how much
 the entry's counter must have grown.
 
-Outcomes (DESIGN section 7):
+Outcomes (docs/method.md section 7):
 
 - ``drop``: the message is dropped and counted; the state does not change (no hold or fault
   *because of it*; a loaded machine may still hold for a late joint state now and then).
@@ -93,7 +93,7 @@ class Fault:
 
     ``counter``: dotted path into ``out/status`` (``*`` sums over the keys of that level).
     ``reasons``: the hold / fault reasons accepted (``outcome`` hold or fault).
-    ``known_bug``: why the daemon does not (yet) do what DESIGN section 7 asks for this row:
+    ``known_bug``: why the daemon does not (yet) do what docs/method.md section 7 asks for this row:
     the suite marks the row xfail (strict) and the soak leaves it out.
     ``zero_within_ms``: for the loss of a stream (``t_cause_ns`` = the stamp of its last
     message), every command of a cycle later than this after ``t_cause_ns``, until the stream

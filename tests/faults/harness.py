@@ -535,7 +535,7 @@ def exercise(b: Bench, f: Any, recover_timeout_s: float = 4.0,
              require_motion: bool = True, solving_wait_s: float = 3.0,
              counter_wait_s: float = 3.0) -> Outcome:
     """Inject fault ``f`` (a :class:`tests.faults.catalog.Fault`) into a daemon that is active and
-    moving, and check what DESIGN section 7 asks; AssertionError on the first failed check.
+    moving, and check what docs/method.md section 7 asks; AssertionError on the first failed check.
 
     1. the entry's counter grows by the injection's ``expect_min``;
     2. ``drop``: no fault or e-stop; ``hold`` / ``fault``: one of the reasons is counted, zero

@@ -1,4 +1,4 @@
-"""Every watchdog rule of DESIGN section 7 at the supervisor: feed the condition, check the
+"""Every watchdog rule of docs/method.md section 7 at the supervisor: feed the condition, check the
 decision (command allowed or zero) and the state."""
 
 from __future__ import annotations
