@@ -15,17 +15,36 @@ HELP = "measure the controller cycle, the solvers, the loop and the e2e latency"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print only the JSON figures on stdout")
     p.add_argument("--quick", action="store_true", help="a short run (under a minute)")
-    p.add_argument("--config", help="config file (default: configs/default.toml)")
+    p.add_argument("--config", help="config file (default: the packaged configs/default.toml)")
     p.add_argument("--blas-threads", type=int, default=1,
                    help="BLAS threads (1, as the daemon; 0 leaves the library default)")
 
 
+#: Packages ``lapctl bench`` needs beyond the base install: the reference QP solvers it compares.
+BENCH_EXTRA = ("osqp", "clarabel")
+
+
+def missing_bench_packages() -> list[str]:
+    """The packages of :data:`BENCH_EXTRA` that cannot be imported here."""
+    import importlib.util
+
+    return [m for m in BENCH_EXTRA if importlib.util.find_spec(m) is None]
+
+
 def run(args: argparse.Namespace) -> int:
+    missing = missing_bench_packages()
+    if missing:
+        print(f"lapctl bench compares the QP solvers against {', '.join(BENCH_EXTRA)}, and "
+              f"{', '.join(missing)} {'is' if len(missing) == 1 else 'are'} not installed: "
+              "install the bench extra, pip install 'lapctl[bench]' "
+              "(from a checkout: pip install '.[bench]')", file=sys.stderr)
+        return 2
     from tqdm import tqdm
 
     from lapctl.bench.run import BenchOptions, run_bench
     from lapctl.config.load import load_config
-    from lapctl.daemon.app import default_config_path, limit_blas_threads
+    from lapctl.daemon.app import limit_blas_threads
+    from lapctl.resources import packaged_file, resolve_ref
 
     if args.blas_threads == 1:
         limit_blas_threads()
@@ -33,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(limits=args.blas_threads, user_api="blas")
-    path = args.config or default_config_path().parent / "default.toml"
+    path = resolve_ref(args.config, None) if args.config else packaged_file("default.toml")
     cfg = load_config(path)
     opts = BenchOptions.quick_run() if args.quick else BenchOptions()
     with tqdm(total=opts.steps(), file=sys.stderr, unit="step", desc="lapctl bench",

@@ -9,13 +9,83 @@ from lapctl.config import LapctlConfig, load_config
 from lapctl.exceptions import ConfigError
 
 NAME = "config"
-HELP = "check a configuration file"
+HELP = "check a configuration file, or write a starting config for a real robot"
+
+INIT_HEADER = """\
+# lapctl configuration for a real robot, written by `lapctl config init` from the packaged
+# default (every key commented). Complete on its own: no `extends`, so every safety limit is
+# written here. Before the first run, replace the values of YOUR robot and camera in:
+#   [robot]   name, kinematics (DH), q_home_rad, joint windows, speed and acceleration limits
+#   [camera]  intrinsics, image size, hand-eye calibration (camera_in_flange_*), depths
+#   [zenoh]   the endpoints the vision node and the robot bridge reach (and [zenoh.tls] off
+#             loopback, docs/security.md)
+#   [adapter] "zenoh": a robot bridge executes out/joint_velocity (docs/wire.md), or "toumai"
+# then check it:  lapctl config check FILE
+# and run it:     lapctl run --config FILE   (autonomy waits for `lapctl ctl enable`)
+
+"""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="config_cmd", required=True)
     c = sub.add_parser("check", help="validate FILE; print every problem with its TOML path")
     c.add_argument("file")
+    i = sub.add_parser("init", help="write a commented starting config for a real robot to FILE")
+    i.add_argument("file")
+    i.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
+
+
+def init_text() -> str:
+    """The starting config: the packaged default.toml for the zenoh adapter, recorder on."""
+    from lapctl.resources import packaged_file
+
+    text = packaged_file("default.toml").read_text(encoding="utf-8")
+    lines = text.splitlines()
+    out: list[str] = []
+    table = ""
+    for line in lines:
+        stripped = line.strip()
+        if stripped.startswith("[") and stripped.endswith("]"):
+            table = stripped
+            if table == "[sim]":
+                out.append("# The simulator's table; unused with a real robot.")
+        if table == "[adapter]" and stripped == 'name = "sim"':
+            out += ['name = "zenoh"', "", "[adapter.options]",
+                    "# The bridge's liveliness token alive/<robot_node>; fault while it is absent.",
+                    'robot_node = "robot"', "require_robot_alive = true"]
+            continue
+        if table == "[recorder]" and stripped == "enabled = false":
+            line = "enabled = true"
+        out.append(line)
+    body = "\n".join(out) + "\n"
+    # Drop the default's own title lines (the header above replaces them).
+    if body.startswith("# lapctl default configuration."):
+        body = body.split("\n", 1)[1]
+    return INIT_HEADER + body.replace("lapctl config check configs/default.toml",
+                                      "lapctl config check FILE")
+
+
+def _init(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from lapctl.config.load import config_from_dict, read_toml
+
+    target = Path(args.file)
+    if target.exists() and not args.force:
+        print(f"lapctl config init: {target} exists; pass --force to overwrite it", file=sys.stderr)
+        return 2
+    text = init_text()
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(text, encoding="utf-8")
+        cfg = config_from_dict(read_toml(target), str(target))
+    except OSError as e:
+        print(f"lapctl config init: cannot write {target}: {e.strerror}", file=sys.stderr)
+        return 2
+    print(f"wrote {target}: adapter {cfg.adapter.name if cfg.adapter else '-'}, robot "
+          f"{cfg.robot.name!r}; replace the robot's and camera's values, then "
+          f"lapctl config check {target}")
+    return 0
 
 
 def summary(cfg: LapctlConfig) -> str:
@@ -54,6 +124,8 @@ def summary(cfg: LapctlConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.config_cmd == "init":
+        return _init(args)
     from lapctl.preflight import preflight
 
     try:

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("cmd", choices=["enable", "disable", "estop", "reset", "strategy"])
     p.add_argument("name", nargs="?", help="preset name for 'strategy' (none: show the current)")
     p.add_argument("--config", help="the daemon's config (robot name and router endpoint; "
-                   "default: the embedded configs/sim.toml)")
+                   "default: the embedded configs/sim.toml; lapctl:NAME a packaged one)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--timeout", type=float, default=TIMEOUT_S, help="seconds to wait (2)")
@@ -103,7 +103,7 @@ def request(session: object, key: str, cmd: str, strategy: str | None,
 
 
 def run(args: argparse.Namespace) -> int:
-    from lapctl.daemon.app import load, open_client
+    from lapctl.daemon.app import client_endpoints, connect_hint, load, open_client
     from lapctl.wire import keys, root_for
 
     if args.cmd != "strategy" and args.name:
@@ -124,8 +124,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         session.close()
     if res is None:
-        print(f"lapctl ctl {args.cmd}: no answer from {key} within {args.timeout:g} s",
-              file=sys.stderr)
+        eps = ", ".join(client_endpoints(cfg, args.connect))
+        print(f"lapctl ctl {args.cmd}: connected to {eps}, but no answer from {key} within "
+              f"{args.timeout:g} s: is a lapctl daemon with robot name {cfg.robot.name!r} "
+              f"running there? Otherwise {connect_hint(cfg)}", file=sys.stderr)
         return EXIT_NO_ANSWER
     ok, state, error, strategy = res
     word = "ok" if ok else "refused"

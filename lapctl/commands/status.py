@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
-    from lapctl.daemon.app import load, open_client
+    from lapctl.daemon.app import client_endpoints, connect_hint, load, open_client
     from lapctl.daemon.status import status_line
     from lapctl.exceptions import DecodeError
     from lapctl.wire import decode_status, keys, root_for
@@ -50,7 +50,10 @@ def run(args: argparse.Namespace) -> int:
             sample = sub.try_recv()
             if sample is None:
                 if time.monotonic() - last > args.timeout:
-                    print(f"lapctl status: no status on {key} for {args.timeout:g} s",
+                    eps = ", ".join(client_endpoints(cfg, args.connect))
+                    print(f"lapctl status: connected to {eps}, but no status on {key} for "
+                          f"{args.timeout:g} s: is a lapctl daemon with robot name "
+                          f"{cfg.robot.name!r} running there? Otherwise {connect_hint(cfg)}",
                           file=sys.stderr)
                     return EXIT_NO_STATUS
                 time.sleep(0.02)

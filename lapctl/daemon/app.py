@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -16,7 +17,7 @@ import numpy as np
 from lapctl.config.load import load_config
 from lapctl.config.models import LapctlConfig
 from lapctl.exceptions import LapctlError
-from lapctl.resources import packaged_file
+from lapctl.resources import PACKAGE_PREFIX, packaged_file, resolve_ref
 
 
 def default_config_path() -> Path:
@@ -25,11 +26,30 @@ def default_config_path() -> Path:
 
 
 def load(path: str | Path | None) -> tuple[LapctlConfig, Path, bool]:
-    """``(config, its path, is_default)`` for ``--config`` (None: the embedded default)."""
+    """``(config, its path, is_default)`` for ``--config`` (None: the embedded default;
+    ``lapctl:<name>`` a packaged config, e.g. ``lapctl:sim-node.toml``)."""
     if path is None:
         p = default_config_path()
         return load_config(p), p, True
+    if str(path).startswith(PACKAGE_PREFIX):
+        p = resolve_ref(str(path), None)
+        return load_config(p), p, False
     return load_config(path), Path(path), False
+
+
+_RUST_SOURCE = re.compile(r"\s+at\s+\S+\.rs:\d+\.?\s*$")
+
+
+def zenoh_error_text(e: BaseException) -> str:
+    """A Zenoh error's message without the library's source location (``at /.../x.rs:447.``)."""
+    return _RUST_SOURCE.sub("", str(e)).strip() or type(e).__name__
+
+
+def connect_hint(cfg: LapctlConfig) -> str:
+    """How to point a client command at another daemon."""
+    return ("point elsewhere with --connect ENDPOINT (e.g. tcp/192.168.1.10:7447), or --config "
+            "FILE with the daemon's own config (its [zenoh] listen and [robot] name; "
+            f"now robot {cfg.robot.name!r})")
 
 
 def client_endpoints(cfg: LapctlConfig, connect: list[str] | None) -> list[str]:
@@ -50,8 +70,12 @@ def open_client(cfg: LapctlConfig, connect: list[str] | None) -> Any:
     eps = client_endpoints(cfg, connect)
     try:
         return open_session(cfg.zenoh, mode="client", listen=[], connect=eps)
+    except LapctlError:
+        raise  # a config problem (e.g. TLS), already said for people
     except Exception as e:
-        raise LapctlError(f"cannot connect to the lapctl router at {', '.join(eps)}: {e}") from e
+        raise LapctlError(
+            f"no lapctl daemon reachable at {', '.join(eps)} ({zenoh_error_text(e)}): start one "
+            f"(lapctl run), or {connect_hint(cfg)}") from e
 
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[np.ndarray, np.ndarray] | None:

@@ -138,3 +138,24 @@ def test_run_with_a_bad_scenario_creates_nothing(tmp_path: Path) -> None:
     assert "sim.scenario" in r.stderr and "Traceback" not in r.stderr
     assert not rec.exists()  # no recording, no audit file
     assert sorted(p.name for p in tmp_path.iterdir()) == ["site.toml"]
+
+
+def test_config_init_writes_a_complete_real_robot_config(tmp_path: Path) -> None:
+    from lapctl.cli import main
+    from lapctl.config import load_config
+
+    target = tmp_path / "site" / "lapctl.toml"
+    assert main(["config", "init", str(target)]) == 0
+    text = target.read_text()
+    assert "extends" not in text.split("[robot]")[1]  # complete on its own
+    assert "Before the first run, replace the values of YOUR robot" in text
+    cfg = load_config(target)
+    default = load_config(REPO_ROOT / "configs" / "default.toml")
+    assert cfg.adapter is not None and cfg.adapter.name == "zenoh"
+    assert cfg.adapter.options == {"robot_node": "robot", "require_robot_alive": True}
+    assert cfg.recorder.enabled
+    assert cfg.robot == default.robot and cfg.watchdog == default.watchdog
+    assert cfg.controller == default.controller
+    # Never overwrites silently.
+    assert main(["config", "init", str(target)]) == 2
+    assert main(["config", "init", str(target), "--force"]) == 0
