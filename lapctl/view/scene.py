@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import time
 import zlib
 from collections import deque
 from collections.abc import Sequence
@@ -39,6 +40,7 @@ TOPIC_ANNOTATIONS = "/lapctl/image/annotations"
 TOPIC_PLOTS = "/lapctl/plots"
 TOPIC_LOG = "/lapctl/log"
 TOPICS = (TOPIC_IMAGE, TOPIC_ANNOTATIONS, TOPIC_PLOTS, TOPIC_LOG)
+TRAIL_POINTS = 120  # the executed path is decimated to at most this many points (newest kept)
 
 _NUM: dict[str, Any] = {"type": ["number", "null"]}
 _NUMS: dict[str, Any] = {"type": "array", "items": _NUM}
@@ -236,12 +238,15 @@ class ViewScene:
                                                text=f"{k.id} {k.conf:.2f}", font_size=18.0,
                                                text_color=col, background_color=_TEXT_BG))
 
-        # The executed path (the estimate over the last trail_s).
-        if len(self.trail) >= 2:
-            points.append(fm.PointsAnnotation(
-                type=fm.PointsAnnotationType.LineStrip,
-                points=[_pt(x, y) for _, x, y in self.trail], outline_color=_WHITE,
-                thickness=2.0))
+        time.sleep(0)  # the publisher thread: let the control loop take the GIL between parts
+        # The executed path (the estimate over the last trail_s, at most TRAIL_POINTS drawn).
+        tr = self.trail
+        if len(tr) >= 2:
+            step = -(-len(tr) // TRAIL_POINTS)
+            pts = [_pt(x, y) for _, x, y in list(tr)[::-1][::step][::-1]]
+            points.append(fm.PointsAnnotation(type=fm.PointsAnnotationType.LineStrip, points=pts,
+                                              outline_color=_WHITE, thickness=2.0))
+        time.sleep(0)
 
         # The planned path over the horizon and its uncertainty tube (EQpred, EQcov).
         plan, sig = out.plan_px, out.plan_sigma_px

@@ -167,3 +167,17 @@ def test_feed_hands_over_at_its_rate_and_bounds_events() -> None:
     # After a gap the phase restarts from the gap's end instead of bursting to catch up.
     assert feed.offer(10**12, 0, out, None, qd, "idle", "x", 1.0, 0.0)
     assert not feed.offer(10**12 + 10_000_000, 0, out, None, qd, "idle", "x", 1.0, 0.0)
+
+
+def test_a_long_trail_is_drawn_decimated_ending_at_the_newest_point(cfg: LapctlConfig) -> None:
+    from lapctl.view.scene import TRAIL_POINTS
+
+    scene = ViewScene(ViewGeometry.from_config(cfg), trail_s=10.0)
+    cls = annotations_cls()
+    for k in range(300):
+        out = output(cfg, s_px=(800.0 + k, 500.0), plan_px=None, plan_sigma_px=None)
+        raw = dict(scene.messages(snapshot(cfg, k * 10**7, out, None)))  # type: ignore[arg-type]
+    ann = cls.FromString(raw[TOPIC_ANNOTATIONS])  # type: ignore[attr-defined]
+    strip = next(p for p in ann.points if p.type == 3)
+    assert len(scene.trail) == 300 and len(strip.points) <= TRAIL_POINTS
+    assert strip.points[-1].x == 1099.0 and strip.points[0].x <= 802.0
