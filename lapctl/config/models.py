@@ -170,6 +170,9 @@ class ControllerConfig(Strict):
     slack_quadratic_weight: PositiveFloat = 1.0e4
     cbf_form: Literal["linearized", "polygon"] = "linearized"
     cbf_polygon_sides: Annotated[int, Field(ge=4, le=64)] = 16
+    # Classical VPC holds still once the target's image is this close to the FoV centre [px]
+    # and moves again only when it is twice as far (issue 14: "the laparoscope remains fixed").
+    target_tolerance_px: NonNegFloat = 20.0
     max_solve_time_s: PositiveFloat = 0.004
     max_iterations: Annotated[int, Field(ge=1)] = 200
 
@@ -198,6 +201,14 @@ class GPConfig(Strict):
     # A residual sample spans at least this many loop cycles (between camera frames).
     min_sample_interval_s: PositiveFloat = 0.02
     max_sample_interval_s: PositiveFloat = 0.2
+    # Which window sample a new one replaces once the window is full: the oldest ("newest"
+    # kept, the paper's sliding window) or the one most like it in the kernel ("informative").
+    window_policy: Literal["newest", "informative"] = "newest"
+    # Fallback to VisionSafe (a bounded correction): the mean the QP uses is at most
+    # mean_max_ratio |J_s u| of the nominal camera-induced image velocity at each horizon step,
+    # and zero where the GP's posterior variance is above (1 - min_confidence) of its prior.
+    mean_max_ratio: NonNegFloat = 1.0
+    min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
 
     @field_validator("features")
     @classmethod

@@ -18,6 +18,7 @@ from lapctl.controller.types import CycleOutput, CycleStatus, KeypointFrame, Tar
 from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
+from lapctl.gp.fallback import bounded_mean
 from lapctl.vpc.build import build_qp
 from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
@@ -171,6 +172,7 @@ class Controller:
         self._u_samples: list[Array] = []
         self._cmd_disp: deque[tuple[float, Array]] = deque()
         self._mu_prev = np.zeros((self.params.Np, 2))
+        self._holding = False
 
     # ------------------------------------------------------------------ inputs
 
@@ -313,6 +315,9 @@ class Controller:
         elif self.preset.gp:
             Z = self._features(s_bar[:-1], steps, q)
             mu, var = self.gp.predict(Z)
+            gpc = self.cfg.gp
+            mu = bounded_mean(mu, var, self.gp.prior_variance(Z), steps @ J.T,
+                              gpc.mean_max_ratio, gpc.min_confidence)
             sigma = propagate_sigma_s(
                 self.kf.position_cov, var, p.dt_s, self.cfg.gp.process_noise_variance
             )
@@ -437,6 +442,8 @@ class Controller:
         """True when zero velocity is optimal: dead-band mode, the zero-input prediction stays
         inside the comfort disk, and stopping now respects the acceleration limit."""
         p = self.params
+        if self.preset.tracking == "target":
+            return self._target_reached(x)
         if self.preset.tracking != "comfort":
             return False
         if np.any(np.abs(x.u_prev) > p.qdd_max_rad_s2 * p.loop_dt_s + _ZERO_TOL):
@@ -448,6 +455,19 @@ class Controller:
             r_in = min(r_in, float(np.min(p.r_fov - max(p.beta, p.kappa_s) * x.sigma[1:])))
         inside = float(np.max(np.sum(S0 * S0, axis=1))) <= r_in * r_in
         return bool(inside and float(x.s0 @ x.s0) <= p.r_comfort**2)
+
+    def _target_reached(self, x: VpcInputs) -> bool:
+        """Classical VPC holds still at the target: its image within ``target_tolerance_px`` of
+        the FoV centre (and again only beyond twice that), and stopping is within the
+        acceleration limit."""
+        p = self.params
+        if x.target is None or np.any(np.abs(x.u_prev) > p.qdd_max_rad_s2 * p.loop_dt_s + _ZERO_TOL):
+            self._holding = False
+            return False
+        err_px = float(np.linalg.norm(x.target)) * self.f
+        tol = self.cfg.controller.target_tolerance_px
+        self._holding = err_px <= (2.0 * tol if self._holding else tol)
+        return self._holding
 
     def _next_px(self, x: VpcInputs, mu: Array, u0: Array) -> tuple[float, float]:
         """EQpred one loop period ahead with the command ``u0`` [px]."""

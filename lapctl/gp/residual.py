@@ -219,6 +219,7 @@ class ResidualGP:
         self.length_scales: Array = ls
         self.offline_max = int(cfg.offline_max)
         self.window = int(cfg.window)
+        self.informative = cfg.window_policy == "informative"
         #: Online samples refused by ``add_sample`` because they were not finite.
         self.n_rejected = 0
 
@@ -304,8 +305,11 @@ class ResidualGP:
         if not (np.isfinite(zv).all() and np.isfinite(yv).all()):
             self.n_rejected += 1
             return False
-        slot = self._n_off + self._head
-        self._head = (self._head + 1) % self.window
+        if self.informative and self._n_win == self.window:
+            slot = self._most_alike_slot(zv)
+        else:
+            slot = self._n_off + self._head
+            self._head = (self._head + 1) % self.window
         if self._n_win < self.window:
             self._n_win += 1
         n = self._n_off + self._n_win
@@ -322,6 +326,26 @@ class ResidualGP:
         lam[slot, slot] += self.noise_variance
         self._dirty = True
         return True
+
+    def _most_alike_slot(self, zv: Array) -> int:
+        """The full window's slot whose input is most like ``zv`` (largest kernel correlation
+        ``k(z, z_j) / sqrt(k(z, z) k(z_j, z_j))``): the sample the new one makes redundant."""
+        a, n = self._n_off, self._n_off + self._n_win
+        zsc = (zv * self._inv_ls)[None, :]
+        zl = (zv[self._lin] * self._inv_u0)[None, :]
+        k = self._kernel(zsc, zl, n)[0, a:n]
+        diag = np.diag(self._lam)[a:n] - self.noise_variance
+        k_self = self.signal_variance * (float(np.sum(zl * zl)) if self.linear_u else 1.0)
+        corr = k / np.sqrt(np.maximum(diag * k_self, 1e-300))
+        return a + int(np.argmax(corr))
+
+    def prior_variance(self, Zs: ArrayLike) -> Array:
+        """The kernel's prior variance ``k(z, z)`` (m,) at ``Zs`` (m, D)."""
+        zs = np.asarray(Zs, dtype=float)
+        if not self.linear_u:
+            return np.full(zs.shape[0], self.signal_variance)
+        zlin = zs[:, self._lin] * self._inv_u0
+        return np.asarray(self.signal_variance * np.einsum("ij,ij->i", zlin, zlin))
 
     def clear_window(self) -> None:
         """Forget every online sample; the offline set stays."""

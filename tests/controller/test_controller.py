@@ -274,3 +274,15 @@ def test_cbf_active_flags_a_binding_barrier_row() -> None:
     assert any(o.cbf_active for o in esc["out"])  # type: ignore[attr-defined]
     cl = run_loop("classical", (0.02, 0.0, 0.0), duration_s=0.5)
     assert not any(o.cbf_active for o in cl["out"])  # type: ignore[attr-defined]
+
+def test_classical_centres_its_target_then_holds_exactly_still() -> None:
+    # A still tip 250 px off centre is the target Classical latches (no target given).
+    res = run_loop("classical", (0.0, 0.0, 0.0), duration_s=4.0, start_cam_m=(0.019, 0.0, 0.08))
+    qd, r = res["qd"], res["r"]
+    assert isinstance(qd, np.ndarray) and isinstance(r, np.ndarray)
+    assert r[0] > 240.0 and np.sum(qd[:50] ** 2) > 0.0  # it moves toward the target
+    tol = default_cfg().controller.target_tolerance_px
+    hold = int(np.argmax([o.status == CycleStatus.INACTIVE for o in res["out"]]))  # type: ignore[attr-defined]
+    assert 0 < hold < 300
+    assert r[hold] <= tol + 1.0  # held once within the tolerance (1 px: the latched estimate)
+    assert not np.any(qd[hold:])  # and from then on commands exactly nothing
