@@ -275,6 +275,7 @@ def test_cbf_active_flags_a_binding_barrier_row() -> None:
     cl = run_loop("classical", (0.02, 0.0, 0.0), duration_s=0.5)
     assert not any(o.cbf_active for o in cl["out"])  # type: ignore[attr-defined]
 
+
 def test_classical_centres_its_target_then_holds_exactly_still() -> None:
     # A still tip 250 px off centre is the target Classical latches (no target given).
     res = run_loop("classical", (0.0, 0.0, 0.0), duration_s=4.0, start_cam_m=(0.019, 0.0, 0.08))
