@@ -195,7 +195,9 @@ def _one_active_step(ctl: Controller) -> object:
 
 
 def test_oracle_of_zeros_is_visionsafe_and_its_mean_enters_the_prediction() -> None:
-    cfg = default_cfg()
+    from lapctl.eval.runner import lockstep_config
+
+    cfg = lockstep_config(default_cfg())  # no wall-clock solve budget: load must not matter
     vs = _one_active_step(Controller(cfg, strategy="visionsafe"))
     calls: list[tuple[np.ndarray, np.ndarray, float]] = []
 

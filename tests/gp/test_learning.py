@@ -99,9 +99,10 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
     # A GP taught nonsense (residuals of 50 f-units/s): the controller's prediction departs from
     # VisionSafe's by at most mean_max_ratio |J u| per step, and it stays in its limits.
     from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
+    from lapctl.eval.runner import lockstep_config
     from tests.vpc.problems import default_cfg
 
-    cfg = default_cfg()
+    cfg = lockstep_config(default_cfg())  # no wall-clock solve budget: load must not matter
     cfg = cfg.model_copy(update={"gp": cfg.gp.model_copy(update={"mean_max_ratio": 0.25})})
     names = 2 + cfg.robot.n_joints
     rng = np.random.default_rng(0)
