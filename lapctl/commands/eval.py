@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         with view if view is not None else contextlib.nullcontext():
             if view is not None and view.url:
                 bar.write(f"live view: open in Foxglove {view.url} "
-                          "(layout: deploy/foxglove-layout.json)")
+                          "(layout: deploy/foxglove-layout.json)", file=sys.stderr)
             res = evaluate(cfg, scn, strategies, seeds, jobs=max(1, args.jobs), on_done=done,
                            observe=None if view is None else view.observe)
     finally:

@@ -78,3 +78,45 @@ def test_eval_record_writes_an_mcap_per_run_with_the_view_channels(tmp_path: Pat
     assert {b - a for a, b in itertools.pairwise(stamps)} == {30_000_000, 40_000_000}
     assert {p["strategy"] for p in plots} == {"visionsafe_enhanced"}
     assert any(p["status"] in ("ok", "inactive") for p in plots)
+
+
+def test_eval_view_streams_a_run_live_in_real_time(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    from lapctl.view.client import ViewClient
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "lapctl", "eval", "--scenario", "paper-sim", "--strategies",
+         "visionsafe_enhanced", "--seeds", "1", "--duration", "3", "--out", str(tmp_path),
+         "--no-plots", "--view"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        port = None
+        t_end = time.monotonic() + 120
+        while port is None and time.monotonic() < t_end:
+            line = proc.stderr.readline()
+            if not line and proc.poll() is not None:
+                break
+            m = re.search(r"ds\.url=ws%3A%2F%2F127\.0\.0\.1%3A(\d+)", line)
+            if m:
+                port = int(m.group(1))
+        assert port is not None, "no live view link printed"
+        client = ViewClient(f"ws://127.0.0.1:{port}").start()
+        t0 = time.monotonic()
+        proc.wait(timeout=120)
+        wall = time.monotonic() - t0
+        rx = client.stop()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0
+    # Two runs (disturbed and nominal) of 3 s each, paced to real time.
+    assert wall >= 4.0
+    plots = [json.loads(p) for _, _, p in rx.messages[TOPIC_PLOTS]]
+    assert len(plots) >= 0.6 * 30 * 4.0
+    assert {p["strategy"] for p in plots} == {"visionsafe_enhanced"}
+    assert len(rx.messages[TOPIC_ANNOTATIONS]) == len(plots)
+    assert rx.server_info["capabilities"] == []
