@@ -15,6 +15,7 @@ from lapctl.config.models import (
     RobotConfig,
     SimConfig,
     TlsConfig,
+    TrocarConfig,
     WatchdogConfig,
     ZenohConfig,
 )
@@ -33,6 +34,7 @@ __all__ = [
     "RobotConfig",
     "SimConfig",
     "TlsConfig",
+    "TrocarConfig",
     "WatchdogConfig",
     "ZenohConfig",
     "config_from_dict",

@@ -45,6 +45,41 @@ class Strict(BaseModel):
 # --------------------------------------------------------------------------- robot
 
 
+class TrocarConfig(Strict):
+    """The port the scope passes through (DESIGN section 13, docs/method.md "Trocar").
+
+    ``p_in_base_m``: the trocar point in ``base`` [m] (``lapctl calibrate trocar`` estimates it).
+    ``shaft_axis_in_camera``: the scope shaft's direction in ``camera`` (hand-eye calibration;
+    ``[0, 0, 1]`` for a 0-degree scope); the shaft line passes through the camera origin.
+    The limits are safety limits and have no defaults.
+    """
+
+    p_in_base_m: Vec3
+    shaft_axis_in_camera: Vec3 = [0.0, 0.0, 1.0]
+    # QP bound on the lateral RCM error at every prediction step [m] (software RCM).
+    lateral_tolerance_m: PositiveFloat
+    # Along-shaft insertion (lens ahead of the trocar point) [m].
+    insertion_min_m: FiniteFloat
+    insertion_max_m: FiniteFloat
+    # Supervisor: hold beyond the first, fault beyond the second; the safety filter refuses a
+    # command that would take the error beyond hold_error_m within the command's validity [m].
+    hold_error_m: PositiveFloat
+    fault_error_m: PositiveFloat
+    # Weights of the RCM rows' own slack (per mm and mm^2): far heavier than the FoV slack.
+    slack_linear_weight: PositiveFloat = 1.0e4
+    slack_quadratic_weight: PositiveFloat = 1.0e5
+
+    @model_validator(mode="after")
+    def _check(self) -> TrocarConfig:
+        if math.fsum(a * a for a in self.shaft_axis_in_camera) < 1e-12:
+            raise ValueError("shaft_axis_in_camera must not be zero")
+        if not self.insertion_min_m < self.insertion_max_m:
+            raise ValueError("insertion_min_m must be below insertion_max_m")
+        if not self.lateral_tolerance_m < self.hold_error_m < self.fault_error_m:
+            raise ValueError("need lateral_tolerance_m < hold_error_m < fault_error_m")
+        return self
+
+
 class RobotConfig(Strict):
     """Arm kinematics (DH table) and joint limits; angles in rad, lengths in m."""
 
@@ -64,6 +99,12 @@ class RobotConfig(Strict):
     joint_limit_margin_rad: NonNegFloat
     # Diagonal of M(q_ref) used by the MAC metric [kg m^2]; ones if not given.
     mac_inertia_diag: list[PositiveFloat] | None = None
+    # Remote centre of motion: "software" (a serial arm: the QP keeps the shaft in the trocar,
+    # needs [robot.trocar]), "mechanical" (the arm's joints pivot about the RCM by
+    # construction, e.g. the dVRK ECM; [robot.trocar] optional, for monitoring) or "none"
+    # (no port: a bench without a patient). No default: it decides what the QP may command.
+    rcm: Literal["software", "mechanical", "none"]
+    trocar: TrocarConfig | None = None
 
     @property
     def n_joints(self) -> int:
@@ -89,6 +130,10 @@ class RobotConfig(Strict):
                 raise ValueError(f"{key} has {len(getattr(self, key))} entries, dh_a_m has {n}")
         if self.mac_inertia_diag is not None and len(self.mac_inertia_diag) != n:
             raise ValueError(f"mac_inertia_diag has {len(self.mac_inertia_diag)} entries, need {n}")
+        if self.rcm == "software" and self.trocar is None:
+            raise ValueError('rcm = "software" needs a [robot.trocar] table')
+        if self.rcm == "none" and self.trocar is not None:
+            raise ValueError('[robot.trocar] given but rcm = "none": say "software" or "mechanical"')
         for j, (lo, hi, q0) in enumerate(
             zip(self.q_min_rad, self.q_max_rad, self.q_home_rad, strict=True)
         ):

@@ -19,10 +19,11 @@ from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.fallback import bounded_mean
+from lapctl.kinematics.rcm import RcmModel, RcmState
 from lapctl.vpc.build import build_qp
 from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
-from lapctl.vpc.problem import QP, VpcInputs, VpcParams
+from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
@@ -46,6 +47,17 @@ def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
     f = cfg.camera.f_px
     margin = r.joint_limit_margin_rad
     nd = NormalDist()
+    rcm = None
+    if r.rcm == "software":
+        assert r.trocar is not None  # the config model requires it
+        tr = r.trocar
+        rcm = RcmParams(
+            tolerance_mm=tr.lateral_tolerance_m * 1e3,
+            insertion_min_mm=tr.insertion_min_m * 1e3,
+            insertion_max_mm=tr.insertion_max_m * 1e3,
+            rho1=tr.slack_linear_weight,
+            rho2=tr.slack_quadratic_weight,
+        )
     return VpcParams(
         preset=preset,
         n=r.n_joints,
@@ -70,6 +82,7 @@ def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
         qdd_max_rad_s2=np.asarray(r.qdd_max_rad_s2, dtype=float),
         cbf_form=c.cbf_form,
         polygon_sides=c.cbf_polygon_sides,
+        rcm=rcm,
     )
 
 
@@ -120,6 +133,11 @@ class Controller:
         if gp_offline is not None:
             self.gp.set_offline(*gp_offline)
         self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
+        # The trocar (software RCM: QP rows; mechanical: monitored only).
+        self.rcm: RcmModel | None = (
+            RcmModel.from_config(cfg, self.model.arm) if cfg.robot.trocar is not None else None
+        )
+        self._rcm_rows = cfg.robot.rcm == "software"
         self.strategy = ""
         self.set_strategy(strategy or cfg.controller.strategy)
         self.counters: dict[str, int] = {
@@ -260,6 +278,13 @@ class Controller:
             return CycleOutput(qd=zero, status=CycleStatus.NO_STATE, error="bad joint state")
         self._q = q
         T, J_r = self.model.camera_jacobian(q)
+        rcm_st: RcmState | None = None
+        rcm_err = float("nan")
+        if self.rcm is not None:
+            R = T[:3, :3]
+            J_b = np.vstack([R @ J_r[:3], R @ J_r[3:]])
+            rcm_st = self.rcm.state_from_pose(T, J_b)
+            rcm_err = rcm_st.error_m
 
         # Estimation: roll the filter forward with the camera motion applied since last cycle.
         if self._t_last is not None and self._J_last is not None:
@@ -290,7 +315,8 @@ class Controller:
             self._u_commanded = zero
             self._J_last = None
             self._U[:] = 0.0
-            return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints")
+            return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
+                               rcm_error_m=rcm_err)
 
         s0 = self.kf.s.copy()
         s0_px = self.c_px + self.f * s0
@@ -333,14 +359,22 @@ class Controller:
 
         h_px2 = float(self.cfg.fov.radius_px**2 - np.sum((s0_px - self.c_px) ** 2))
         sigma_px = float(sigma[1] * self.f)
+        rcm_lin = None
+        if self._rcm_rows and rcm_st is not None:
+            B = rcm_st.basis
+            rcm_lin = RcmLinearization(
+                e0_mm=1e3 * (B.T @ rcm_st.lateral_m), J_mm=1e3 * (B.T @ rcm_st.J_lateral),
+                d0_mm=1e3 * rcm_st.insertion_m, Jd_mm=1e3 * rcm_st.J_insertion,
+            )
         x = VpcInputs(
             s0=s0, J=J, drift=drift, mu=mu, sigma=sigma, q0=q, u_prev=self._u_applied,
-            s_bar=s_bar, target=target_s, J_target=J_target,
+            s_bar=s_bar, target=target_s, J_target=J_target, rcm=rcm_lin,
         )
         common: dict[str, object] = {
             "s_px": (float(s0_px[0]), float(s0_px[1])),
             "h_px2": h_px2,
             "sigma_s_px": sigma_px,
+            "rcm_error_m": rcm_err,
         }
 
         if self._inactive(x, mu):
@@ -387,8 +421,10 @@ class Controller:
         xs = np.asarray(sol.x, dtype=float)
         self._U = xs[: p.nu].copy()
         u0 = np.clip(xs[: self.n], -p.qd_max_rad_s, p.qd_max_rad_s)
-        eps = xs[p.nu :]
+        eps = xs[p.nu : p.nu + p.Np]
         slack = float(np.max(eps, initial=0.0))
+        rcm_slack_mm = float(xs[-1]) if p.rcm is not None else 0.0
+        rcm_gap = self._rcm_gap(q, u0, rcm_st) if rcm_lin is not None else 0.0
         slack_used = slack > 1e-6
         if slack_used:
             self.counters["slack_used"] += 1
@@ -405,6 +441,7 @@ class Controller:
         stage["total"] = (time.perf_counter_ns() - t0) / 1e3
         return CycleOutput(
             qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,
+            rcm_gap_m=rcm_gap, rcm_slack_mm=rcm_slack_mm,
             solve_us=solve_us, active=True, stage_us=stage, cbf_active=_rows_active(qp, xs, "cbf"),
             **common,  # type: ignore[arg-type]
         )
@@ -485,6 +522,16 @@ class Controller:
         s1 = x.s0 + p.dt_s * (x.J @ u0 + x.drift + m0)
         d = s1 - s_bar[1]
         return float(d @ d)
+
+    def _rcm_gap(self, q: Array, u0: Array, st: RcmState | None) -> float:
+        """Exact minus linearized lateral RCM error of the first step, ``|e(q0 + dt u0) -
+        (e_0 + J_e dt u0)|`` [m] (the rows' exactness check, second order in the step)."""
+        if self.rcm is None or st is None:
+            return 0.0
+        dq = self.params.dt_s * u0
+        e_exact, _ = self.rcm.error(q + dq)
+        d = e_exact - (st.lateral_m + st.J_lateral @ dq)
+        return float(np.sqrt(d @ d))
 
     def _pixel_to_base(self, s_px: Array, depth_m: float) -> Array:
         assert self._q is not None

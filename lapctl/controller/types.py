@@ -77,6 +77,11 @@ class CycleOutput:
     slack: float = 0.0
     slack_used: bool = False
     cbf_gap: float = 0.0
+    # Trocar (NaN when none is configured): the model's lateral RCM error at this cycle's joint
+    # state [m], the first step's exact-minus-linearized gap [m] and the RCM slack [mm].
+    rcm_error_m: float = float("nan")
+    rcm_gap_m: float = 0.0
+    rcm_slack_mm: float = 0.0
     solve_us: float = 0.0
     active: bool = False
     stage_us: dict[str, float] = field(default_factory=dict)

@@ -208,6 +208,18 @@ def gap_closed(baseline: float, learned: float, oracle: float) -> float:
     return float((baseline - learned) / gap)
 
 
+def rcm_error_max_mm(rcm_error_m: ArrayLike) -> float:
+    """Largest lateral RCM error of a run [mm] (distance of the port to the true shaft line)."""
+    e = np.asarray(rcm_error_m, dtype=float)
+    return float(np.max(e) * 1e3) if e.size else float("nan")
+
+
+def rcm_error_rms_mm(rcm_error_m: ArrayLike) -> float:
+    """Root mean square lateral RCM error over a run [mm]."""
+    e = np.asarray(rcm_error_m, dtype=float)
+    return float(np.sqrt(np.mean(e * e)) * 1e3) if e.size else float("nan")
+
+
 def mean_std(values: ArrayLike) -> dict[str, float]:
     """``{"mean", "std", "min", "max"}`` over finite values (NaN when none; std with ddof 0)."""
     v = np.asarray(values, dtype=float)
@@ -241,4 +253,6 @@ __all__ = [
     "pred_disp_rmse",
     "pred_rmse",
     "radial_distance",
+    "rcm_error_max_mm",
+    "rcm_error_rms_mm",
 ]

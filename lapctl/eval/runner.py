@@ -88,6 +88,8 @@ class Trace:
     gp_mean: Array = field(default_factory=lambda: np.zeros((0, 2)))
     gp_var: Array = field(default_factory=lambda: np.zeros(0))
     s_horizon_px: Array = field(default_factory=lambda: np.zeros((0, 2)))
+    # The true shaft against the simulated port (lapctl/sim/trocar.py) [m], (K,).
+    rcm_error_m: Array = field(default_factory=lambda: np.zeros(0))
 
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[Array, Array] | None:
@@ -151,6 +153,7 @@ def run_closed_loop(
         gp_mean=nan2.copy(),
         gp_var=np.full(K, np.nan),
         s_horizon_px=nan2.copy(),
+        rcm_error_m=np.zeros(K),
     )
     with_gp = ctrl.preset.gp and oracle is None
     last_target: tuple[str, str] | None = None
@@ -181,6 +184,7 @@ def run_closed_loop(
             tr.s_horizon_px[k] = out.s_horizon_px
         tr.qd_rad_s[k] = qd
         tr.camera_m[k] = obs.camera_position_m
+        tr.rcm_error_m[k] = obs.rcm_error_m
         tr.h_px2[k] = out.h_px2
         tr.sigma_s_px[k] = out.sigma_s_px
         tr.slack[k] = out.slack
@@ -219,6 +223,8 @@ def run_metrics(
         ),
         "pred_disp_rmse": m.pred_disp_rmse(disturbed.s_pred_px, disturbed.s_est_px, s, r),
         "est_rmse": m.est_rmse(disturbed.s_est_px, s, r),
+        "rcm_error_max_mm": m.rcm_error_max_mm(disturbed.rcm_error_m),
+        "rcm_error_rms_mm": m.rcm_error_rms_mm(disturbed.rcm_error_m),
         "active_share": float(np.mean(disturbed.active)),
         "slack_share": float(np.mean(disturbed.slack > 1e-6)),
         "sigma_s_mean_px": float(np.mean(disturbed.sigma_s_px)),

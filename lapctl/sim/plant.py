@@ -33,6 +33,7 @@ from lapctl.sim.scenario import (
     Scenario,
     ScriptedInstrument,
 )
+from lapctl.sim.trocar import BodyWallModel, sim_trocar
 
 Array = NDArray[np.float64]
 
@@ -92,6 +93,9 @@ class SimObservation:
     true_tips_px: dict[str, tuple[float, float]] = field(default_factory=dict)
     true_target_px: tuple[float, float] | None = None
     target_phase: str = "transit"
+    # The true shaft against the port's rest point (lapctl/sim/trocar.py) [m].
+    rcm_error_m: float = 0.0
+    rcm_insertion_m: float = 0.0
 
 
 @dataclass
@@ -135,6 +139,14 @@ class SimPlant:
         self._depth_scale = 1.0 + (d.depth_bias.rel if d.depth_bias.enabled else 0.0)
         self.n: int = arm.n
         self._q_min = np.asarray(cfg.robot.q_min_rad, dtype=float)
+        # The port: on the true shaft at the start pose (under the payload's sag, before the
+        # wall pushes); the body wall pushes back when the shaft leaves it.
+        self._wall = BodyWallModel(None, d.body_wall)
+        q_start = self._link_angles(np.asarray(cfg.robot.q_home_rad, dtype=float))
+        self.true_rcm = sim_trocar(
+            cfg, scenario, arm, self.true_model.T_camera_in_flange, q_start
+        )
+        self._wall = BodyWallModel(self.true_rcm, d.body_wall)
         self._q_max = np.asarray(cfg.robot.q_max_rad, dtype=float)
 
         self._rng_process = stream_rng(self.seed, "process")
@@ -253,12 +265,17 @@ class SimPlant:
         return T[:3, :3] @ p + T[:3, 3]
 
     def _link_angles(self, q_motor: Array) -> Array:
+        """Motor angles plus the payload's and then the body wall's deflection."""
         pl = self.dist.payload
         if not pl.enabled or pl.mass_kg == 0.0 or pl.compliance_rad_per_nm == 0.0:
-            return q_motor.copy()
-        J = self.true_model.arm.jacobian(q_motor, self.true_model.T_camera_in_flange)
-        tau_nm = J[:3].T @ (pl.mass_kg * GRAVITY_IN_BASE_M_S2)
-        return q_motor + pl.compliance_rad_per_nm * tau_nm
+            q = q_motor.copy()
+        else:
+            J = self.true_model.arm.jacobian(q_motor, self.true_model.T_camera_in_flange)
+            tau_nm = J[:3].T @ (pl.mass_kg * GRAVITY_IN_BASE_M_S2)
+            q = q_motor + pl.compliance_rad_per_nm * tau_nm
+        if self._wall.enabled:
+            q = q + self._wall.deflection(q)
+        return q
 
     # ------------------------------------------------------------------ stepping
 
@@ -485,6 +502,7 @@ class SimPlant:
             if pc[2] > 1e-6:
                 s_tgt, d_tgt = cam.project(pc), float(pc[2])
         true_s, true_d = self._tracked_truth(tips_px, tips_d, s_tgt, d_tgt)
+        e_rcm, d_rcm = self.true_rcm.error(self._q_link)
         return SimObservation(
             t_s=t,
             q_rad=self._q_motor.copy(),
@@ -498,6 +516,8 @@ class SimPlant:
             true_tips_px={k: (float(v[0]), float(v[1])) for k, v in tips_px.items()},
             true_target_px=None if s_tgt is None else (float(s_tgt[0]), float(s_tgt[1])),
             target_phase=phase,
+            rcm_error_m=float(np.sqrt(e_rcm @ e_rcm)),
+            rcm_insertion_m=d_rcm,
         )
 
     def _tracked_truth(

@@ -254,6 +254,20 @@ class DepthBias(Strict):
     rel: float = 0.10
 
 
+class BodyWall(Strict):
+    """The abdominal wall at the trocar: a lateral spring that pushes the shaft back toward the
+    port's rest point, against the arm's joint compliance (lapctl/sim/trocar.py).
+
+    Quasi-static: the shaft settles where the wall force ``k e`` (``e`` the lateral RCM error of
+    the true shaft) balances the joint deflection ``dq = compliance J_p^T k e``, so the true pivot
+    drifts by ``e`` while the arm fights the wall. Stiffness [N/m], compliance [rad/(N m)].
+    """
+
+    enabled: bool = True
+    stiffness_n_per_m: NonNegFloat = 500.0
+    compliance_rad_per_nm: NonNegFloat = 0.003
+
+
 class Disturbances(Strict):
     """Every plant disturbance, each switchable and sized (all off in the nominal twin)."""
 
@@ -267,6 +281,14 @@ class Disturbances(Strict):
     dropouts: Dropouts = Dropouts()
     hand_eye: HandEyeError = HandEyeError()
     depth_bias: DepthBias = DepthBias()
+    body_wall: BodyWall = BodyWall()
+
+
+class TrocarSpec(Strict):
+    """Where the simulated port is: on the true shaft this far behind the lens at the start pose
+    [m] when the config names no ``[robot.trocar]`` (else at the configured insertion)."""
+
+    insertion_m: PositiveFloat = 0.10
 
 
 class SensorSpec(Strict):
@@ -300,6 +322,7 @@ class Scenario(Strict):
     targets: list[TargetSpec] = Field(default_factory=list)
     initial_target: str | None = None
     disturbances: Disturbances = Disturbances()
+    trocar: TrocarSpec = TrocarSpec()
     sensor: SensorSpec = SensorSpec()
     # Directory of the scenario file (set by the loader; relative paths are resolved against it).
     source_dir: Path | None = None
@@ -457,6 +480,7 @@ def scenario_with(scn: Scenario, **updates: object) -> Scenario:
 __all__ = [
     "ENDOVIS_ENV",
     "ENDOVIS_PACKAGED",
+    "BodyWall",
     "CableElasticity",
     "CsvInstrument",
     "DHPerturbation",
@@ -475,6 +499,7 @@ __all__ = [
     "SensorSpec",
     "TargetSpec",
     "TrackedSpec",
+    "TrocarSpec",
     "Waypoint",
     "available_scenarios",
     "find_scenario",

@@ -12,6 +12,7 @@ from lapctl.vpc import constraints as cons
 from lapctl.vpc.costs import comfort_reference, effort_cost, slack_cost, tracking_cost
 from lapctl.vpc.prediction import blocking_counts, input_map, joint_map, predict_free
 from lapctl.vpc.problem import QP, VpcInputs, VpcParams
+from lapctl.vpc.rcm import rcm_rows
 
 Array = NDArray[np.float64]
 
@@ -44,8 +45,11 @@ def structure(p: VpcParams) -> Structure:
         Ps, cs = slack_cost(Np, p.rho1, p.rho2)
         P[:nu, :nu] = Pe
         c[:nu] = ce
-        P[nu:, nu:] = Ps
-        c[nu:] = cs
+        P[nu : nu + Np, nu : nu + Np] = Ps
+        c[nu : nu + Np] = cs
+        if p.rcm is not None:  # the RCM rows' own slack, the last variable
+            P[-1, -1] = 2.0 * p.rcm.rho2
+            c[-1] = p.rcm.rho1
         zero_x = VpcInputs(
             s0=np.zeros(2), J=np.zeros((2, p.n)), drift=np.zeros(2), mu=np.zeros((Np, 2)),
             sigma=np.zeros(Np + 1), q0=np.zeros(p.n), u_prev=np.zeros(p.n),
@@ -84,7 +88,8 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
     """The dense QP of one cycle over ``[U (n Nc); eps (Np)]`` (docs/method.md section 3).
 
     Cost: tracking (EQ11) + effort + slack. Rows: joint limits over the horizon, acceleration
-    limits, and per preset the CBF (EQ114 / EQcbc_sigma) and state chance rows (EQcc_state).
+    limits, and per preset the CBF (EQ114 / EQcbc_sigma) and state chance rows (EQcc_state);
+    with ``p.rcm`` the software-RCM rows (:mod:`lapctl.vpc.rcm`) and their slack.
     With ``scale`` the cost is normalized to unit input curvature and every row to unit norm
     (raw P entries are around 1e-2, which costs interior-point and ADMM solvers accuracy).
     """
@@ -114,6 +119,8 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
         blocks.append(("cbf", fn(p, x, S0, Gamma, rho)))
     if p.preset.chance:
         blocks.append(("chance", cons.chance_rows(p, x, S0, Gamma)))
+    if p.rcm is not None:
+        blocks.append(("rcm", rcm_rows(p, x, st.C)))
     m_fixed = m_joint + m_acc
     m = m_fixed + sum(b[1][0].shape[0] for b in blocks)
     A = np.empty((m, p.nx))

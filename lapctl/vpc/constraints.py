@@ -136,6 +136,7 @@ def input_bounds(p: VpcParams) -> tuple[Array, Array]:
     if p.preset.chance:
         r_u = np.maximum(r_u - p.kappa_u * p.sigma_u_rad_s, 0.1 * r_u)
     ub_u = np.tile(r_u, p.Nc)
-    lb = np.concatenate([-ub_u, np.zeros(p.Np)])
-    ub = np.concatenate([ub_u, np.full(p.Np, INF)])
+    n_slack = p.nx - p.nu  # Np FoV slacks, then the RCM slack when present
+    lb = np.concatenate([-ub_u, np.zeros(n_slack)])
+    ub = np.concatenate([ub_u, np.full(n_slack, INF)])
     return lb, ub

@@ -16,6 +16,30 @@ from lapctl.vpc.presets import Preset
 Array = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class RcmParams:
+    """Software-RCM rows (DESIGN section 13): limits in mm, the slack's weights per mm (mm^2)."""
+
+    tolerance_mm: float         # |e_i| bound at every prediction step
+    insertion_min_mm: float
+    insertion_max_mm: float
+    rho1: float                 # linear weight of the RCM slack
+    rho2: float                 # quadratic weight of the RCM slack
+
+
+@dataclass(frozen=True)
+class RcmLinearization:
+    """The RCM error at ``q0`` and its Jacobians, in the plane basis of the shaft [mm, mm/rad].
+
+    ``e0_mm`` (2,) lateral error, ``J_mm`` (2, n); ``d0_mm`` insertion, ``Jd_mm`` (n,).
+    """
+
+    e0_mm: Array
+    J_mm: Array
+    d0_mm: float
+    Jd_mm: Array
+
+
 @dataclass(frozen=True, eq=False)
 class VpcParams:
     """Parameters fixed between cycles (from the config and the preset)."""
@@ -45,6 +69,7 @@ class VpcParams:
     polygon_sides: int = 16
     polygon_facets_per_step: int = 3
     rho_min_fraction: float = 0.5  # r - beta sigma never shrinks below this fraction of r
+    rcm: RcmParams | None = None   # software RCM rows and their slack (the last variable)
 
     @property
     def nu(self) -> int:
@@ -53,8 +78,9 @@ class VpcParams:
 
     @property
     def nx(self) -> int:
-        """Number of decision variables ``n * Nc + Np`` (inputs then slacks)."""
-        return self.n * self.Nc + self.Np
+        """Number of decision variables ``n * Nc + Np`` (inputs then slacks), plus the RCM
+        slack when ``rcm`` is set (the last variable)."""
+        return self.n * self.Nc + self.Np + (1 if self.rcm is not None else 0)
 
 
 @dataclass(frozen=True)
@@ -65,6 +91,7 @@ class VpcInputs:
     ``mu`` (Np, 2) GP residual velocity [f-units/s], ``sigma`` (Np + 1,) image std [f-units],
     ``q0`` (n,) [rad], ``u_prev`` (n,) [rad/s], ``s_bar`` (Np + 1, 2) linearization trajectory.
     ``target`` (2,) is the surgical target's image point (Classical VPC) or None.
+    ``rcm``: the RCM error's linearization at ``q0`` (software RCM) or None.
     """
 
     s0: Array
@@ -77,6 +104,7 @@ class VpcInputs:
     s_bar: Array
     target: Array | None = None
     J_target: Array | None = None
+    rcm: RcmLinearization | None = None
 
 
 @dataclass

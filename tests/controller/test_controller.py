@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from lapctl.camera import EyeInHand
+from lapctl.config import LapctlConfig
 from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
 from lapctl.exceptions import ConfigError
+from lapctl.kinematics.rcm import RcmModel
 from tests.vpc.problems import default_cfg
 
 DT = 0.01
@@ -21,11 +23,12 @@ def run_loop(
     frame_every: int = 3,
     start_cam_m: tuple[float, float, float] = (0.0, 0.0, 0.08),
     jitter_m: float = 0.0,
+    cfg: LapctlConfig | None = None,
 ) -> dict[str, object]:
     """Closed loop: a tip moving at a constant velocity (camera axes at the start) for
     ``move_s``, plus a 1.5 Hz circular jitter of radius ``jitter_m``; returns radii [px],
     commands, outputs."""
-    cfg = default_cfg()
+    cfg = cfg or default_cfg()
     eye = EyeInHand.from_config(cfg)
     ctl = Controller(cfg, strategy=strategy)
     q = np.array(cfg.robot.q_home_rad)
@@ -33,7 +36,7 @@ def run_loop(
     p0 = T[:3, :3] @ np.array(start_cam_m) + T[:3, 3]
     v = T[:3, :3] @ np.array(tip_vel_cam_m_s)
     c = np.array(cfg.fov_center_px)
-    radii, cmds, outs = [], [], []
+    radii, cmds, outs, q_path = [], [], [], []
     for k in range(int(duration_s / DT)):
         t = k * DT
         now = round(t * 1e9)
@@ -45,12 +48,20 @@ def run_loop(
         radii.append(float(np.hypot(*(s - c))))
         if k % frame_every == 0:
             ctl.on_keypoints(KeypointFrame(now, (Keypoint("tool1", s[0], s[1], d),)), now)
+        q_path.append(q.copy())
         out = ctl.step(q, now)
         ctl.note_applied(out.qd, now)
         cmds.append(out.qd.copy())
         outs.append(out)
         q = q + out.qd * DT
-    return {"r": np.array(radii), "qd": np.array(cmds), "out": outs, "cfg": cfg, "q": q}
+    return {"r": np.array(radii), "qd": np.array(cmds), "out": outs, "cfg": cfg, "q": q,
+            "q_path": q_path}
+
+
+def no_trocar_cfg() -> LapctlConfig:
+    """The default config without a port (``robot.rcm = "none"``)."""
+    cfg = default_cfg()
+    return cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"rcm": "none", "trocar": None})})
 
 
 def test_point_inside_comfort_disk_gives_exactly_zero() -> None:
@@ -66,16 +77,40 @@ def test_point_inside_comfort_disk_gives_exactly_zero() -> None:
 
 def test_barrier_presets_keep_an_escaping_instrument_in_view() -> None:
     # 20 mm/s sideways at 80 mm depth: about 260 px/s, out of the 420 px FoV within 2 s.
-    radius = default_cfg().fov.radius_px
-    classical = run_loop("classical", (0.02, 0.008, 0.0))
+    # Without a trocar (the barrier alone; the RCM's own test is below).
+    cfg = no_trocar_cfg()
+    radius = cfg.fov.radius_px
+    classical = run_loop("classical", (0.02, 0.008, 0.0), cfg=cfg)
     assert float(np.mean(classical["r"] <= radius)) < 0.5  # type: ignore[operator]
     assert float(np.max(classical["r"])) > 2 * radius  # type: ignore[arg-type]
     for strategy in ["visionsafe", "visionsafe_enhanced"]:
-        res = run_loop(strategy, (0.02, 0.008, 0.0))
+        res = run_loop(strategy, (0.02, 0.008, 0.0), cfg=cfg)
         r = res["r"]
         assert float(np.max(r)) < radius, strategy  # type: ignore[arg-type]
         # The dead band: the camera lets the point approach the comfort radius before it moves.
         assert float(np.max(r)) > 0.9 * default_cfg().fov.comfort_radius_px  # type: ignore[arg-type]
+
+
+def test_software_rcm_keeps_the_shaft_in_the_trocar_while_following() -> None:
+    # The same escape with the default software RCM: the camera may only pivot about the
+    # trocar 0.10 m behind the lens, which is slower (the whole arm moves), so the barrier's
+    # slack lets the point graze the edge; the shaft stays in the port all along.
+    cfg = default_cfg()
+    assert cfg.robot.rcm == "software" and cfg.robot.trocar is not None
+    tol = cfg.robot.trocar.lateral_tolerance_m
+    radius = cfg.fov.radius_px
+    free = run_loop("visionsafe", (0.02, 0.008, 0.0), cfg=no_trocar_cfg())
+    res = run_loop("visionsafe", (0.02, 0.008, 0.0), cfg=cfg)
+    model = RcmModel.from_config(cfg)
+    e_free = max(float(np.linalg.norm(model.error(q)[0])) for q in free["q_path"])  # type: ignore[attr-defined]
+    e_rcm = max(float(np.linalg.norm(model.error(q)[0])) for q in res["q_path"])  # type: ignore[attr-defined]
+    assert e_free > 10 * tol  # without the rows the shaft levers the port by millimetres
+    assert e_rcm <= tol * 1.02  # with them it stays in the tolerance (+ second-order gap)
+    assert float(np.max(res["r"])) < 1.02 * radius  # type: ignore[arg-type]
+    outs = [o for o in res["out"] if o.status == CycleStatus.OK]  # type: ignore[attr-defined]
+    assert outs and all(o.rcm_gap_m < 1e-6 for o in outs)
+    assert all(abs(o.rcm_error_m - float(np.linalg.norm(model.error(q)[0]))) < 1e-12
+               for o, q in zip(res["out"], res["q_path"], strict=True))  # type: ignore[arg-type]
 
 
 def test_fully_tracking_follows_every_twitch_visionsafe_does_not() -> None:

@@ -19,6 +19,7 @@ DISTURBANCE_NAMES = (
     "image_noise",
     "latency",
     "dropouts",
+    "body_wall",
 )
 ALL_OFF: dict[str, Any] = {name: {"enabled": False} for name in DISTURBANCE_NAMES}
 

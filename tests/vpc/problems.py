@@ -9,7 +9,9 @@ import numpy as np
 from lapctl.camera import EyeInHand
 from lapctl.config import LapctlConfig, load_config
 from lapctl.controller.controller import params_for
+from lapctl.kinematics.rcm import RcmModel, trocar_at_pose
 from lapctl.vpc import VpcInputs, VpcParams, get_preset
+from lapctl.vpc.problem import RcmLinearization
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,8 +37,12 @@ def make_inputs(
     sigma: float = 0.0,
     u_prev: np.ndarray | None = None,
     depth_m: float = 0.08,
+    trocar_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> VpcInputs:
-    """Inputs of one cycle for a point seen at ``s_px`` moving at ``drift_px_s``."""
+    """Inputs of one cycle for a point seen at ``s_px`` moving at ``drift_px_s``.
+
+    With a software RCM the trocar sits 0.10 m behind the lens at ``q`` plus ``trocar_offset_m``.
+    """
     eye = EyeInHand.from_config(cfg)
     q = np.array(cfg.robot.q_home_rad) if q is None else q
     _, J_r = eye.camera_jacobian(q)
@@ -47,6 +53,9 @@ def make_inputs(
     s0 = (s - c) / f
     drift = np.asarray(drift_px_s, dtype=float) / f
     n = cfg.robot.n_joints
+    rcm = None
+    if cfg.robot.rcm == "software":
+        rcm = rcm_linearization(cfg, q, trocar_offset_m)
     return VpcInputs(
         s0=s0,
         J=J,
@@ -56,7 +65,27 @@ def make_inputs(
         q0=q,
         u_prev=np.zeros(n) if u_prev is None else u_prev,
         s_bar=s0 + np.arange(Np + 1)[:, None] * 0.01 * drift[None, :],
+        rcm=rcm,
     )
+
+
+def rcm_model_at(
+    cfg: LapctlConfig, q: np.ndarray, offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> RcmModel:
+    """The config's RCM model with its trocar 0.10 m behind the lens at ``q`` (+ offset)."""
+    m = RcmModel.from_config(cfg)
+    p_t = trocar_at_pose(m.arm, m.T_camera_in_flange, q, 0.10) + np.asarray(offset_m)
+    return m.with_trocar(p_t)
+
+
+def rcm_linearization(
+    cfg: LapctlConfig, q: np.ndarray, offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> RcmLinearization:
+    """What the controller passes the QP: the RCM error at ``q`` in the shaft basis [mm]."""
+    st = rcm_model_at(cfg, q, offset_m).state(q)
+    B = st.basis
+    return RcmLinearization(1e3 * (B.T @ st.lateral_m), 1e3 * (B.T @ st.J_lateral),
+                            1e3 * st.insertion_m, 1e3 * st.J_insertion)
 
 
 def random_inputs(cfg: LapctlConfig, rng: np.random.Generator, Np: int = 10) -> VpcInputs:

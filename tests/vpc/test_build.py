@@ -42,7 +42,7 @@ def _cbf_row_value(strategy: str, dt: float, U: np.ndarray) -> tuple[float, floa
     x = VpcInputs(**{**x.__dict__, "s_bar": np.tile(x.s0, (p.Np + 1, 1))})
     qp = build_qp(p, x, scale=False)
     row = qp.rows["cbf"].start
-    xx = np.concatenate([U, np.zeros(p.Np)])
+    xx = np.concatenate([U, np.zeros(p.nx - p.nu)])
     lin = float(qp.u[row] - qp.A[row] @ xx)  # = h1_lin - (1 - alpha) h0 (>= 0 means satisfied)
     s1 = x.s0 + dt * (x.J @ U[: p.n] + x.drift)
     r = p.r_fov

@@ -1,0 +1,69 @@
+"""Software-RCM rows of the VPC QP (DESIGN section 13, docs/method.md "Trocar").
+
+Per prediction step i = 1..Np the RCM error is linearized at ``q0``:
+``e_i = e_0 + J_e dq_i``, ``d_i = d_0 + J_d dq_i`` with ``dq_i = A_q[i] U`` (the joint map of
+:func:`lapctl.vpc.prediction.joint_map`). Rows over ``x = [U; eps; eps_rcm]``:
+
+- lateral: ``n_m . e_i - eps_rcm <= tol cos(pi / M)`` for the M outward normals of a regular
+  polygon inscribed in the tolerance disk, so ``|e_i| <= tol`` (conservative, exact polygon);
+- insertion: ``d_min - eps_rcm <= d_i <= d_max + eps_rcm`` (two one-sided rows).
+
+Move blocking holds the last input from step Nc on, so ``dq_i`` is affine in i for i >= Nc and
+a convex set holds it at every step once it holds it at steps Nc and Np: rows are written for
+steps 1..Nc and Np only (the same feasible set as all Np steps, fewer rows).
+Units are mm so that the rows and the slack are of order one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from lapctl.vpc.problem import VpcInputs, VpcParams
+
+Array = NDArray[np.float64]
+Rows = tuple[Array, Array, Array]
+
+#: Sides of the polygon inscribed in the lateral tolerance disk.
+RCM_SIDES = 8
+_ANG = (np.arange(RCM_SIDES) + 0.5) * 2.0 * np.pi / RCM_SIDES
+RCM_NORMALS = np.stack([np.cos(_ANG), np.sin(_ANG)], axis=1)  # (M, 2)
+RCM_APOTHEM = float(np.cos(np.pi / RCM_SIDES))
+
+
+def rcm_steps(Np: int, Nc: int) -> Array:
+    """Prediction steps (1-based) that carry RCM rows: 1..Nc and Np (see the module doc)."""
+    return np.unique(np.r_[np.arange(1, min(Nc, Np) + 1), Np])
+
+
+def rcm_rows(p: VpcParams, x: VpcInputs, C: Array) -> Rows:
+    """RCM rows ``(A, l, u)`` over ``x``; ``C`` the move-blocking counts (Np, Nc)."""
+    rp, lin = p.rcm, x.rcm
+    if rp is None or lin is None:
+        raise ValueError("rcm_rows needs VpcParams.rcm and VpcInputs.rcm")
+    steps = rcm_steps(p.Np, p.Nc)
+    M = RCM_SIDES
+    per = M + 2
+    # Row matrix per joint displacement: (M + 2, n): polygon normals, then +d and -d.
+    G = np.empty((per, p.n))
+    G[:M] = RCM_NORMALS @ lin.J_mm
+    G[M] = lin.Jd_mm
+    G[M + 1] = -lin.Jd_mm
+    b0 = np.empty(per)
+    b0[:M] = rp.tolerance_mm * RCM_APOTHEM - RCM_NORMALS @ lin.e0_mm
+    b0[M] = rp.insertion_max_mm - lin.d0_mm
+    b0[M + 1] = lin.d0_mm - rp.insertion_min_mm
+    Ci = p.dt_s * C[steps - 1]  # (S, Nc)
+    S = steps.shape[0]
+    A = np.zeros((S * per, p.nx))
+    A[:, : p.nu] = (Ci[:, None, :, None] * G[None, :, None, :]).reshape(S * per, p.nu)
+    A[:, -1] = -1.0
+    return A, np.full(S * per, -np.inf), np.tile(b0, S)
+
+
+def rcm_predicted(lin_e0: Array, lin_J: Array, dq: Array) -> Array:
+    """Linearized lateral error ``e_0 + J dq`` (2,) [mm] of a joint displacement ``dq`` (n,)."""
+    return np.asarray(lin_e0 + lin_J @ dq, dtype=float)
+
+
+__all__ = ["RCM_NORMALS", "RCM_SIDES", "rcm_predicted", "rcm_rows", "rcm_steps"]
