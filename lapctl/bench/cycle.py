@@ -186,7 +186,7 @@ def make_run(
         rec = _RecordingWorkspace(ctl.ws, keep_every=7, keep_max=150)
         ctl.ws = rec
     run = LoopRun(preset, solver, ctl, CircleScene(c, seed=seed),
-                  SafetyFilter(c.robot, 1.0 / c.loop.rate_hz, c.watchdog.command_valid_for_s),
+                  SafetyFilter.for_config(c, 1.0 / c.loop.rate_hz, c.watchdog.command_valid_for_s),
                   publish, rec)
     add = ctl.gp.add_sample
 

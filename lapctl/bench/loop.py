@@ -108,7 +108,7 @@ class BenchNode:
         self.k = keys(root_for(cfg.robot.name))
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.clock = FixedRateClock(self.period_s)
-        self.filter = SafetyFilter(cfg.robot, self.period_s, cfg.watchdog.command_valid_for_s)
+        self.filter = SafetyFilter.for_config(cfg, self.period_s, cfg.watchdog.command_valid_for_s)
         self.q = np.array(cfg.robot.q_home_rad, dtype=float)
         self.source = keypoint_source
         self.trigger = trigger

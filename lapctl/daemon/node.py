@@ -154,8 +154,14 @@ class Daemon:
         wd = cfg.watchdog
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.clock = clock or FixedRateClock(self.period_s)
-        self.supervisor = Supervisor(wd, on_transition=self._on_transition)
-        self.filter = SafetyFilter(cfg.robot, self.period_s, lookahead_s=wd.command_valid_for_s)
+        tr = cfg.robot.trocar
+        self.supervisor = Supervisor(
+            wd, on_transition=self._on_transition,
+            rcm_limits_m=None if tr is None else (tr.hold_error_m, tr.fault_error_m),
+        )
+        self.filter = SafetyFilter.for_config(
+            cfg, self.period_s, lookahead_s=wd.command_valid_for_s
+        )
         self.stall = StallWatchdog(wd.stall_timeout_s, self._on_stall)
         self.times = StageTimes()
         self.period_error_us = Ring()
@@ -439,6 +445,7 @@ class Daemon:
         c.deadman_age_s = self.mb_deadman.age_s(now_ns)
         c.late = tick.late
         c.controller = None if out is None else out.status
+        c.rcm_error_m = math.nan if out is None else out.rcm_error_m
         ok, why = self.adapter.health()
         c.adapter_ok = ok or not self.adapter.active
         c.adapter_detail = why

@@ -201,7 +201,7 @@ class Replayer:
         self.ctrl = (controller_factory or default_controller)(ctrl_cfg)
         wd = cfg.watchdog
         period_s = 1.0 / cfg.loop.rate_hz
-        self.filter = SafetyFilter(cfg.robot, period_s, lookahead_s=wd.command_valid_for_s)
+        self.filter = SafetyFilter.for_config(cfg, period_s, lookahead_s=wd.command_valid_for_s)
         self.report = ReplayReport(
             controller=Divergence(tolerance_rad_s), command=Divergence(tolerance_rad_s)
         )

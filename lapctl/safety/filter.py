@@ -9,6 +9,10 @@ The joint-limit stage looks ``lookahead_s`` ahead, by default the command's vali
 (``watchdog.command_valid_for_s``): the robot side may execute one command that long if no
 newer one arrives, so even then no joint passes ``q_max - margin`` (``q_min + margin``).
 A zero command (a stop) always passes as is: stopping is never rate-limited.
+
+With a trocar (``rcm``, :mod:`lapctl.kinematics.rcm`), last: a command that would take the
+shaft further than ``rcm_limit_m`` off the trocar point within the lookahead, and further off
+than it is now, is refused whole (zero velocity, counted as ``rcm_refused``).
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from lapctl.config.models import RobotConfig
+from lapctl.config.models import LapctlConfig, RobotConfig
+from lapctl.kinematics.rcm import RcmModel
 
 Array = NDArray[np.float64]
 
@@ -33,7 +38,14 @@ class SafetyFilter:
     ``velocity_scaled``, ``accel_limited``, ``joint_limit_stops``. ``last_flags`` holds the stages that acted on the last command.
     """
 
-    def __init__(self, robot: RobotConfig, period_s: float, lookahead_s: float | None = None):
+    def __init__(
+        self,
+        robot: RobotConfig,
+        period_s: float,
+        lookahead_s: float | None = None,
+        rcm: RcmModel | None = None,
+        rcm_limit_m: float | None = None,
+    ):
         n = robot.n_joints
         self.n = n
         margin = robot.joint_limit_margin_rad
@@ -53,8 +65,23 @@ class SafetyFilter:
         self.last_flags: tuple[str, ...] = ()
         self.counters = {
             "non_finite": 0, "absurd": 0, "bad_state": 0, "velocity_scaled": 0,
-            "accel_limited": 0, "joint_limit_stops": 0,
+            "accel_limited": 0, "joint_limit_stops": 0, "rcm_refused": 0,
         }
+        if (rcm is None) != (rcm_limit_m is None):
+            raise ValueError("rcm and rcm_limit_m go together")
+        self.rcm = rcm
+        self.rcm_limit_m = rcm_limit_m
+
+    @classmethod
+    def for_config(
+        cls, cfg: LapctlConfig, period_s: float, lookahead_s: float | None = None
+    ) -> SafetyFilter:
+        """The filter of a config: its joint limits, and its trocar when one is configured
+        (refusing beyond ``robot.trocar.hold_error_m``)."""
+        tr = cfg.robot.trocar
+        if tr is None:
+            return cls(cfg.robot, period_s, lookahead_s)
+        return cls(cfg.robot, period_s, lookahead_s, RcmModel.from_config(cfg), tr.hold_error_m)
 
     @property
     def previous(self) -> Array:
@@ -85,6 +112,17 @@ class SafetyFilter:
         lin = d / la
         brake = np.sqrt(np.maximum(2.0 * a * d - (a * la) ** 2, 0.0)) - a * self.period_s
         return np.maximum(np.where(d <= a * la * la, lin, np.minimum(lin, brake)), 0.0)
+
+    def _rcm_refuses(self, cmd: Array, q: Array) -> bool:
+        """True when ``cmd`` held for the lookahead ends beyond the RCM limit, further off the
+        trocar than now (one forward kinematics; a second only near the limit)."""
+        assert self.rcm is not None and self.rcm_limit_m is not None
+        e_next, _ = self.rcm.error(q + cmd * self.lookahead_s)
+        err_next = math.sqrt(float(e_next @ e_next))
+        if not err_next > self.rcm_limit_m:
+            return False
+        e_now, _ = self.rcm.error(q)
+        return err_next > math.sqrt(float(e_now @ e_now))
 
     def apply(self, qd_cmd: Array, q_rad: Array | None) -> Array:
         """The safe version of ``qd_cmd`` [rad/s] at joint position ``q_rad`` [rad]; a new array.
@@ -156,6 +194,11 @@ class SafetyFilter:
             return self.stop()
         np.minimum(cmd, self.qd_max_rad_s, out=cmd)
         np.maximum(cmd, -self.qd_max_rad_s, out=cmd)
+        if self.rcm is not None and self._rcm_refuses(cmd, q):
+            self.counters["rcm_refused"] += 1
+            out = self.stop()
+            self.last_flags = ("rcm",)
+            return out
         self._prev[:] = cmd
         self.last_flags = tuple(flags)
         return cmd

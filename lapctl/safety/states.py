@@ -36,22 +36,24 @@ class Reason(StrEnum):
     SOLVE_FAILED = "solve_failed"          # QP failed, non-finite, or over its time budget
     CYCLE_ERROR = "cycle_error"            # an exception ended the cycle
     STALL = "stall"                        # the stall watchdog stopped the adapter
+    RCM_ERROR = "rcm_error"                # shaft off the trocar beyond robot.trocar.hold_error_m
     # fault causes (latched)
     JOINT_STATE_LOST = "joint_state_lost"
     SOLVER_FAILURES = "solver_failures"    # solver_fail_limit failures in a row
     OVERRUNS = "overruns"                  # overrun_fault_limit late ticks in a row (a hold)
     CYCLE_ERRORS = "cycle_errors"          # solver_fail_limit cycle exceptions in a row
     ADAPTER_FAULT = "adapter_fault"        # the adapter reports itself unhealthy
+    RCM_FAULT = "rcm_fault"                # shaft off the trocar beyond robot.trocar.fault_error_m
 
 
 HOLD_REASONS = frozenset({
     Reason.DEADMAN, Reason.JOINT_STATE_STALE, Reason.KEYPOINTS_STALE, Reason.NO_STATE,
     Reason.VIEW_LOST, Reason.SOLVE_FAILED, Reason.CYCLE_ERROR, Reason.STALL, Reason.SETTLING,
-    Reason.OVERRUNS,
+    Reason.OVERRUNS, Reason.RCM_ERROR,
 })
 FAULT_REASONS = frozenset({
     Reason.JOINT_STATE_LOST, Reason.SOLVER_FAILURES, Reason.CYCLE_ERRORS,
-    Reason.ADAPTER_FAULT,
+    Reason.ADAPTER_FAULT, Reason.RCM_FAULT,
 })
 
 

@@ -17,8 +17,13 @@ exception in a cycle                       hold; solver_fail_limit in a row: fau
 deadman required and not held (fresh)      hold
 stall watchdog fired                       hold (the adapter was stopped by the watchdog)
 adapter unhealthy                          fault
+RCM error beyond trocar.hold_error_m       hold (until it is back below, e.g. by hand)
+RCM error beyond trocar.fault_error_m      fault
 e-stop request                             estop
 =========================================  ==========================================
+
+The RCM rules apply when a ``[robot.trocar]`` is configured (``rcm_limits_m``); the error is the
+controller's model error at the measured joints (:attr:`CycleCheck.rcm_error_m`).
 
 Faults are only raised while engaged (``active`` or ``hold``): idle already commands zero.
 """
@@ -57,6 +62,8 @@ class CycleCheck:
     controller: CycleStatus | None = None
     adapter_ok: bool = True
     adapter_detail: str = ""
+    # Distance from the trocar point to the shaft line at the measured joints [m]; NaN: none.
+    rcm_error_m: float = math.nan
 
 
 class Supervisor:
@@ -71,8 +78,11 @@ class Supervisor:
         wd: WatchdogConfig,
         on_transition: Callable[[Transition], None] | None = None,
         history: int = 32,
+        rcm_limits_m: tuple[float, float] | None = None,
     ) -> None:
         self.wd = wd
+        # (hold, fault) limits of the RCM error [m] (robot.trocar), None without a trocar.
+        self.rcm_limits_m = rcm_limits_m
         self.on_transition = on_transition
         self.state = _S.IDLE
         self.reason = Reason.STARTUP
@@ -194,6 +204,12 @@ class Supervisor:
             )
         if not c.adapter_ok:
             return self._fault(Reason.ADAPTER_FAULT, c.adapter_detail, c.now_ns)
+        rcm_over = 0
+        if self.rcm_limits_m is not None and math.isfinite(c.rcm_error_m):
+            hold_m, fault_m = self.rcm_limits_m
+            rcm_over = 2 if c.rcm_error_m > fault_m else 1 if c.rcm_error_m > hold_m else 0
+            if rcm_over == 2:
+                return self._fault(Reason.RCM_FAULT, _mm_text(c.rcm_error_m, fault_m), c.now_ns)
 
         # Transient holds.
         cause: Reason | None = None
@@ -215,6 +231,9 @@ class Supervisor:
             cause, detail = Reason.KEYPOINTS_STALE, _age_text(c.keypoints_age_s)
         elif stall:
             cause = Reason.STALL
+        elif rcm_over:
+            assert self.rcm_limits_m is not None
+            cause, detail = Reason.RCM_ERROR, _mm_text(c.rcm_error_m, self.rcm_limits_m[0])
         elif c.controller is CycleStatus.VIEW_LOST:
             cause = Reason.VIEW_LOST
         elif c.controller is CycleStatus.SOLVE_FAILED:
@@ -273,6 +292,10 @@ class Supervisor:
                 self.on_transition(t)
             except Exception:
                 _log.exception("transition callback failed")
+
+
+def _mm_text(error_m: float, limit_m: float) -> str:
+    return f"shaft {error_m * 1e3:.2f} mm off the trocar (limit {limit_m * 1e3:.2f} mm)"
 
 
 def _age_text(age_s: float) -> str:

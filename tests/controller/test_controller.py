@@ -10,7 +10,7 @@ from lapctl.config import LapctlConfig
 from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
 from lapctl.exceptions import ConfigError
 from lapctl.kinematics.rcm import RcmModel
-from tests.vpc.problems import default_cfg
+from tests.vpc.problems import default_cfg, no_trocar_cfg
 
 DT = 0.01
 
@@ -56,12 +56,6 @@ def run_loop(
         q = q + out.qd * DT
     return {"r": np.array(radii), "qd": np.array(cmds), "out": outs, "cfg": cfg, "q": q,
             "q_path": q_path}
-
-
-def no_trocar_cfg() -> LapctlConfig:
-    """The default config without a port (``robot.rcm = "none"``)."""
-    cfg = default_cfg()
-    return cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"rcm": "none", "trocar": None})})
 
 
 def test_point_inside_comfort_disk_gives_exactly_zero() -> None:
@@ -230,9 +224,11 @@ def _one_active_step(ctl: Controller) -> object:
 
 
 def test_oracle_of_zeros_is_visionsafe_and_its_mean_enters_the_prediction() -> None:
+    # Without a trocar: the software RCM couples the joints, and from rest the first step sits
+    # on the acceleration bounds, so "less camera motion" would not show in |qd|^2.
     from lapctl.eval.runner import lockstep_config
 
-    cfg = lockstep_config(default_cfg())  # no wall-clock solve budget: load must not matter
+    cfg = lockstep_config(no_trocar_cfg())  # no wall-clock solve budget: load must not matter
     vs = _one_active_step(Controller(cfg, strategy="visionsafe"))
     calls: list[tuple[np.ndarray, np.ndarray, float]] = []
 

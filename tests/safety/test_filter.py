@@ -140,3 +140,55 @@ def test_only_safe_commands_leave(cfg: LapctlConfig, data: st.DataObject) -> Non
         else:
             assert np.all((np.abs(out) <= np.abs(prev) + flt.dqd_max_rad_s + 1e-12) | (out == 0))
         prev = out
+
+
+def test_rcm_refuses_a_command_that_would_lever_the_port(cfg: LapctlConfig) -> None:
+    from lapctl.kinematics.rcm import RcmModel
+
+    tr = cfg.robot.trocar
+    assert tr is not None
+    flt = SafetyFilter.for_config(cfg, PERIOD_S, lookahead_s=cfg.watchdog.command_valid_for_s)
+    model = RcmModel.from_config(cfg)
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    assert np.linalg.norm(model.error(q)[0]) < 1e-6
+    # The wrist alone swings the lens about the wrist: 0.4 rad/s for 50 ms levers the shaft
+    # by about 9 mm at the trocar, beyond the 2 mm limit.
+    lever = np.array([0.0, 0.0, 0.0, 0.0, 0.4, 0.0])
+    la = flt.lookahead_s
+    assert np.linalg.norm(model.error(q + lever * la)[0]) > tr.hold_error_m
+    # The rate limit ramps the command up until its lookahead step would pass the limit; that
+    # one is refused whole (zero), and the ramp starts again from rest.
+    flags = []
+    for _ in range(50):
+        out = flt.apply(lever, q)
+        flags.append(flt.last_flags)
+        assert np.linalg.norm(model.error(q + out * la)[0]) <= tr.hold_error_m
+        if flt.last_flags == ("rcm",):
+            assert not np.any(out)
+    assert flt.counters["rcm_refused"] == flags.count(("rcm",)) > 5
+    # A command that keeps the shaft in the port passes (a pivot: the error stays 0).
+    st = model.state(q)
+    J = np.vstack([st.J_lateral, st.J_insertion])
+    pivot = np.linalg.svd(J)[2][-1]  # a null-space direction of the RCM Jacobian
+    pivot *= 0.01 / np.max(np.abs(pivot))
+    out = ramp(flt, pivot, q, 50)
+    np.testing.assert_allclose(out, pivot, atol=1e-12)
+    # Beyond the limit already: a command that brings the shaft back passes, one that worsens
+    # it does not.
+    q_off = q + lever * 0.2  # ~9 mm off
+    e_off = np.linalg.norm(model.error(q_off)[0])
+    assert e_off > tr.hold_error_m
+    flt.reset()
+    back = ramp(flt, -0.05 * lever / 0.4, q_off, 50)
+    assert np.any(back) and np.linalg.norm(model.error(q_off + back * la)[0]) < e_off
+    flt.reset()
+    assert not np.any(ramp(flt, 0.05 * lever / 0.4, q_off, 50))
+
+
+def test_a_filter_without_trocar_never_refuses_for_the_rcm(cfg: LapctlConfig) -> None:
+    flt = SafetyFilter(cfg.robot, PERIOD_S, lookahead_s=cfg.watchdog.command_valid_for_s)
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    lever = np.array([0.0, 0.0, 0.0, 0.0, 0.4, 0.0])
+    assert np.any(ramp(flt, lever, q, 50)) and flt.counters["rcm_refused"] == 0
+    with pytest.raises(ValueError):
+        SafetyFilter(cfg.robot, PERIOD_S, rcm=None, rcm_limit_m=0.002)

@@ -290,3 +290,51 @@ def test_transition_callback_errors_are_contained(wd: WatchdogConfig) -> None:
     assert sv.enable(NOW) == (True, "")
     assert sv.state is S.ACTIVE
     assert sv.transitions[-1].as_dict()["to"] == "active"
+
+
+def test_rcm_error_holds_beyond_the_first_limit_and_faults_beyond_the_second(
+    cfg: LapctlConfig, wd: WatchdogConfig
+) -> None:
+    tr = cfg.robot.trocar
+    assert tr is not None
+    log: list[Transition] = []
+    sv = Supervisor(wd, on_transition=log.append, rcm_limits_m=(tr.hold_error_m, tr.fault_error_m))
+    assert sv.enable(NOW) == (True, "")
+    c = healthy()
+    c.rcm_error_m = 0.5 * tr.hold_error_m
+    assert sv.evaluate(c) is True and sv.state is S.ACTIVE
+    c.rcm_error_m = 1.01 * tr.hold_error_m
+    assert sv.evaluate(c) is False
+    assert (sv.state, sv.reason) == (S.HOLD, Reason.RCM_ERROR)
+    assert f"limit {tr.hold_error_m * 1e3:.2f} mm" in sv.detail
+    # Stays held while the shaft is off; back to active once it is within the limit again.
+    assert sv.evaluate(c) is False
+    c.rcm_error_m = 0.9 * tr.hold_error_m
+    # (the two held cycles count toward the minimum stop cycles)
+    assert run_healthy_until_rcm(sv, c) == wd.stop_cycles - 2
+    assert sv.state is S.ACTIVE
+    c.rcm_error_m = 1.01 * tr.fault_error_m
+    assert sv.evaluate(c) is False
+    assert (sv.state, sv.reason) == (S.FAULT, Reason.RCM_FAULT)
+    c.rcm_error_m = 0.0
+    assert sv.evaluate(c) is False and sv.state is S.FAULT  # latched: reset needed
+    assert [t.reason for t in log] == [Reason.ENABLE, Reason.RCM_ERROR, Reason.CLEARED,
+                                       Reason.RCM_FAULT]
+
+
+def run_healthy_until_rcm(sv: Supervisor, c: CycleCheck, max_cycles: int = 50) -> int:
+    for i in range(max_cycles):
+        if sv.evaluate(c):
+            return i
+    raise AssertionError("never left hold")
+
+
+def test_rcm_rules_need_a_trocar(wd: WatchdogConfig) -> None:
+    sv = active(wd)
+    c = healthy()
+    c.rcm_error_m = 1.0  # a metre off: no limits configured, so no RCM rule applies
+    assert sv.evaluate(c) is True
+    sv2 = Supervisor(wd, rcm_limits_m=(0.002, 0.005))
+    assert sv2.enable(NOW) == (True, "")
+    c.rcm_error_m = math.nan  # no estimate this cycle (no joint state): the NO_STATE rule's job
+    assert sv2.evaluate(c) is True

@@ -46,7 +46,7 @@ def test_lever_without_wall_is_kinematic_and_the_wall_pushes_back(cfg: LapctlCon
     model = BodyWallModel(soft.true_rcm, wall)
     np.testing.assert_allclose(model.deflection(soft.q_motor_rad), deflection, atol=1e-12)
     st = soft.true_rcm.state(soft.q_rad)
-    T, J_b = soft.true_rcm.arm.fk_and_jacobian(soft.q_rad, soft.true_rcm.T_camera_in_flange)
+    _, J_b = soft.true_rcm.arm.fk_and_jacobian(soft.q_rad, soft.true_rcm.T_camera_in_flange)
     r = -st.insertion_m * st.axis
     J_p = J_b[:3] + np.cross(J_b[3:].T, r).T  # J_v - [r]x J_w
     tau = J_p.T @ (wall.stiffness_n_per_m * st.lateral_m)

@@ -20,6 +20,13 @@ def default_cfg() -> LapctlConfig:
     return load_config(ROOT / "configs" / "default.toml")
 
 
+def no_trocar_cfg() -> LapctlConfig:
+    """The default config without a port (``robot.rcm = "none"``)."""
+    cfg = default_cfg()
+    robot = cfg.robot.model_copy(update={"rcm": "none", "trocar": None})
+    return cfg.model_copy(update={"robot": robot})
+
+
 def make_params(strategy: str, cfg: LapctlConfig | None = None, **over: object) -> VpcParams:
     cfg = cfg or default_cfg()
     p = params_for(cfg, get_preset(strategy))
