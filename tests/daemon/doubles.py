@@ -33,6 +33,7 @@ class ScriptedController:
         self.steps: list[np.ndarray] = []
         self.resets = 0
         self.counters = {"frames": 0}
+        self.rcm_error_m = float("nan")
 
     def set_strategy(self, name: str) -> None:
         if name not in STRATEGIES:
@@ -59,7 +60,7 @@ class ScriptedController:
         qd = self.qd.copy() if self.status is CycleStatus.OK else np.zeros(self.n)
         return CycleOutput(qd=qd, status=self.status, s_px=self.s_px, h_px2=1000.0,
                            active=self.status is CycleStatus.OK,
-                           stage_us={"solve": 10.0})
+                           stage_us={"solve": 10.0}, rcm_error_m=self.rcm_error_m)
 
     def note_applied(self, qd: np.ndarray, now_ns: int) -> None:
         self.applied.append(np.array(qd))

@@ -22,6 +22,7 @@ import zenoh
 from lapctl.config import LapctlConfig
 from lapctl.controller.types import CycleStatus, Keypoint, KeypointFrame, Target
 from lapctl.daemon import Daemon, Notifier, Tick
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.safety import SupervisorState
 from lapctl.wire import (
     decode_ctl_reply,
@@ -59,9 +60,14 @@ class Rig:
     """A started daemon with a scripted controller and a recording adapter, plus a client."""
 
     def __init__(self, cfg: LapctlConfig, net: tuple[Any, Any], notifier: Notifier | None = None,
-                 stall_timeout_s: float = 60.0):
+                 stall_timeout_s: float = 60.0, trocar: bool = False):
         # The tests wait for Zenoh between cycles: the stall watchdog only where it is tested.
-        robot = cfg.robot.model_copy(update={"name": f"node{next(_names)}"})
+        # The scripted commands are arbitrary joint motions: without a trocar unless asked for
+        # (the safety filter would refuse those that lever the port).
+        over: dict[str, Any] = {"name": f"node{next(_names)}"}
+        if not trocar:
+            over.update(rcm="none", trocar=None)
+        robot = cfg.robot.model_copy(update=over)
         wd = cfg.watchdog.model_copy(update={"stall_timeout_s": stall_timeout_s})
         self.cfg = cfg.model_copy(update={"robot": robot, "watchdog": wd})
         self.router, self.client = net
@@ -321,6 +327,39 @@ def test_joint_limit_stops_motion_toward_it(rig: Rig) -> None:
     assert out[0] == 0.0 and out[1] == pytest.approx(0.05)
     rig.ctrl.qd = np.array([-0.1, 0.05, 0, 0, 0, 0])
     assert rig.run(60)[-1][0] == pytest.approx(-0.1)
+
+
+def test_rcm_error_holds_then_faults_and_levering_commands_are_refused(
+    cfg: LapctlConfig, net: tuple[Any, Any]
+) -> None:
+    rig = Rig(cfg, net, trocar=True)
+    try:
+        tr = rig.cfg.robot.trocar
+        assert tr is not None
+        # A pivot about the trocar passes; the controller reports the shaft on the port.
+        st = RcmModel.from_config(rig.cfg).state(rig.q)
+        pivot = np.linalg.svd(np.vstack([st.J_lateral, st.J_insertion]))[2][-1]
+        pivot *= 0.02 / np.max(np.abs(pivot))
+        rig.ctrl.rcm_error_m = 0.0
+        np.testing.assert_allclose(rig.enable_and_move(pivot), pivot, atol=1e-12)
+        # A wrist swing levers the port: refused by the filter, the robot gets zero.
+        rig.ctrl.qd = np.array([0.0, 0.0, 0.0, 0.0, 0.4, 0.0])
+        outs = rig.run(20)
+        assert rig.d.filter.counters["rcm_refused"] > 0
+        assert all(np.linalg.norm(RcmModel.from_config(rig.cfg).error(
+            rig.q + o * rig.cfg.watchdog.command_valid_for_s)[0]) <= tr.hold_error_m for o in outs)
+        # The shaft reported off the port: hold (zero), then back once it is within the limit.
+        rig.ctrl.qd = pivot
+        rig.ctrl.rcm_error_m = 1.5 * tr.hold_error_m
+        np.testing.assert_array_equal(rig.run(1)[0], 0.0)
+        assert (rig.d.supervisor.state, rig.d.supervisor.reason.value) == (S.HOLD, "rcm_error")
+        rig.ctrl.rcm_error_m = 0.5 * tr.hold_error_m
+        assert rig.run(40)[-1].any() and rig.d.supervisor.state is S.ACTIVE
+        rig.ctrl.rcm_error_m = 1.5 * tr.fault_error_m
+        np.testing.assert_array_equal(rig.run(1)[0], 0.0)
+        assert (rig.d.supervisor.state, rig.d.supervisor.reason.value) == (S.FAULT, "rcm_fault")
+    finally:
+        rig.close()
 
 
 def test_late_ticks_then_hold_then_resume(rig: Rig) -> None:
