@@ -97,6 +97,11 @@ def summary(cfg: LapctlConfig) -> str:
         f"robot      {r.name}: {r.n_joints} joints, {r.dh_convention} DH, "
         f"qd_max {min(r.qd_max_rad_s):.2f}-{max(r.qd_max_rad_s):.2f} rad/s, "
         f"margin {r.joint_limit_margin_rad} rad",
+        f"rcm        {r.rcm}" + ("" if r.trocar is None else (
+            f": trocar at {[round(x, 4) for x in r.trocar.p_in_base_m]} m, tolerance "
+            f"{r.trocar.lateral_tolerance_m * 1e3:.2f} mm, hold {r.trocar.hold_error_m * 1e3:.1f} / "
+            f"fault {r.trocar.fault_error_m * 1e3:.1f} mm, insertion "
+            f"{r.trocar.insertion_min_m * 1e3:.0f}-{r.trocar.insertion_max_m * 1e3:.0f} mm")),
         f"camera     {cam.width_px}x{cam.height_px} px, f {cam.fx_px:.0f}/{cam.fy_px:.0f} px, "
         f"working depth {cam.working_depth_m * 1000:.0f} mm, {cam.frame_rate_hz:.0f} Hz",
         f"fov        centre ({cx:.0f}, {cy:.0f}) px, radius {fov.radius_px:.0f} px, "
