@@ -247,6 +247,60 @@ def run_cycles(
     return out, qps
 
 
+def without_trocar(cfg: LapctlConfig) -> LapctlConfig:
+    """``cfg`` without its port (``robot.rcm = "none"``): no RCM rows, no RCM check."""
+    robot = cfg.robot.model_copy(update={"rcm": "none", "trocar": None})
+    return cfg.model_copy(update={"robot": robot})
+
+
+def rcm_overhead(
+    cfg: LapctlConfig,
+    n_cycles: int,
+    presets: tuple[str, ...] = ("visionsafe", "visionsafe_enhanced"),
+    chunk: int = 100,
+    seed: int = 0,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """The software RCM's cost, measured in one run: per preset (DAQP), the same closed loop
+    with and without the trocar, interleaved in chunks so that both see the same load.
+
+    ``{preset: {"rcm": {stage: summary}, "none": {...}, "tick_p50_ratio", "cycle_p50_ratio"}}``
+    (``tick``: controller step + safety filter + note_applied, the part the RCM touches);
+    ``{}`` when ``cfg`` has no software RCM.
+    """
+    if cfg.robot.rcm != "software":
+        return {}
+    offline = gp_offline_set(cfg)
+    variants = {"rcm": cfg, "none": without_trocar(cfg)}
+    runs = {(p, v): make_run(c, p, "daqp", offline, None, seed, record=False)
+            for p in presets for v, c in variants.items()}
+    for r in runs.values():
+        r.run(30)
+        r.samples.clear()
+        r.statuses.clear()
+    done = 0
+    while done < n_cycles:
+        m = min(chunk, n_cycles - done)
+        for r in runs.values():
+            r.run(m)
+            if progress is not None:
+                progress(m)
+        done += m
+    out: dict[str, Any] = {}
+    for p in presets:
+        res = {v: runs[(p, v)].result() for v in variants}
+        entry: dict[str, Any] = {v: {k: res[v]["stages_us"][k] for k in ("cycle", "tick",
+                                                                         "build", "solve")}
+                                 for v in variants}
+        for k in ("tick", "cycle"):
+            a, b = entry["rcm"][k]["p50"], entry["none"][k]["p50"]
+            entry[f"{k}_p50_ratio"] = round(a / b, 3) if a and b else None
+        for v in variants:
+            entry[v]["active_share"] = res[v]["active_share"]
+        out[p] = entry
+    return out
+
+
 def _qpsolvers_default(qp: QP, solver: str) -> Array | None:
     """What a user would write: the QP as it is (infinite slack bounds), default settings."""
     P, c, G, h, lb, ub = qp.as_qpsolvers()

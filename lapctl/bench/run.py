@@ -39,6 +39,7 @@ class BenchOptions:
         """Progress units: cycles of all loops, rates, e2e frames (both modes)."""
         n = len(cyc.PRESETS)
         cyc_steps = n * 2 * self.cycles + n * (len(cyc.SOLVERS) - 2) * self.ref_cycles
+        cyc_steps += 4 * self.cycles  # rcm_overhead: 2 presets x with / without the trocar
         return cyc_steps + len(self.rates_hz) + 2 * self.e2e_frames + 2
 
 
@@ -55,6 +56,7 @@ def run_bench(cfg: LapctlConfig, opts: BenchOptions,
     cycle_us = {p: {s: {k: r["stages_us"]["cycle"][k] for k in ("p50", "p99", "max")}
                     for s, r in d.items()} for p, d in runs.items()}
     solvers = cyc.compare_solvers(qps, cfg.robot.n_joints)
+    rcm_cost = cyc.rcm_overhead(cfg, opts.cycles, progress=progress)
     offline = cyc.gp_offline_set(cfg)
     with lp.loopback_pair() as (router, _client):
         loop100 = lp.run_loop(cfg, cfg.loop.rate_hz, opts.loop_s, offline, router)
@@ -87,6 +89,7 @@ def run_bench(cfg: LapctlConfig, opts: BenchOptions,
                                                   "slack_used", "solve_failed")}
                             for s, r in d.items()} for p, d in runs.items()},
         "solvers": solvers,
+        "rcm_overhead": rcm_cost,
         "loop": {
             "rate_hz": cfg.loop.rate_hz,
             "period_error_us": period_error,

@@ -47,6 +47,15 @@ class EyeInHand:
         J_r[3:] = Rt @ J_b[3:]
         return T, J_r
 
+    def camera_jacobians(self, q: Array) -> tuple[Array, Array, Array]:
+        """``(T_camera_in_base, J_b, J_r)``: :meth:`camera_jacobian` and the base-frame ``J_b``."""
+        T, J_b = self.arm.fk_and_jacobian(q, self.T_camera_in_flange)
+        Rt = T[:3, :3].T
+        J_r = np.empty_like(J_b)
+        J_r[:3] = Rt @ J_b[:3]
+        J_r[3:] = Rt @ J_b[3:]
+        return T, J_b, J_r
+
     def image_jacobian(self, s_px: Array, depth_m: float, J_r: Array) -> Array:
         """``J_s = L_s J_r`` in R^{2xn} [px/rad] of a fixed point seen at ``s_px`` (EQ4)."""
         return self.camera.interaction_matrix(s_px, depth_m) @ J_r

@@ -75,6 +75,10 @@ def _text(res: dict[str, Any]) -> str:
             share = res["closed_loop"][p][s]["active_share"]
             lines.append(f"  {p:20s} {s:9s} {v['p50']:9.1f} {v['p99']:9.1f} {v['max']:9.1f}"
                          f"   active {share:.0%}")
+    for p, d in (res.get("rcm_overhead") or {}).items():
+        lines.append(f"software RCM, {p} (DAQP, same run): tick p50 {d['rcm']['tick']['p50']:.1f} "
+                     f"vs {d['none']['tick']['p50']:.1f} us without (x{d['tick_p50_ratio']}), "
+                     f"p99 {d['rcm']['tick']['p99']:.1f} vs {d['none']['tick']['p99']:.1f} us")
     lp = res["loop"]
     lines.append(f"loop {lp['rate_hz']:g} Hz period error p50 {lp['period_error_us']['p50']} us, "
                  f"p99 {lp['period_error_us']['p99']} us; max sustained {lp['max_sustained_hz']:g} Hz")

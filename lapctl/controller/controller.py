@@ -191,6 +191,7 @@ class Controller:
         self._cmd_disp: deque[tuple[float, Array]] = deque()
         self._mu_prev = np.zeros((self.params.Np, 2))
         self._holding = False
+        self._rcm_prev: tuple[Array, Array, Array] | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -277,14 +278,16 @@ class Controller:
             self._u_commanded = zero
             return CycleOutput(qd=zero, status=CycleStatus.NO_STATE, error="bad joint state")
         self._q = q
-        T, J_r = self.model.camera_jacobian(q)
         rcm_st: RcmState | None = None
         rcm_err = float("nan")
+        rcm_gap = 0.0
         if self.rcm is not None:
-            R = T[:3, :3]
-            J_b = np.vstack([R @ J_r[:3], R @ J_r[3:]])
+            T, J_b, J_r = self.model.camera_jacobians(q)
             rcm_st = self.rcm.state_from_pose(T, J_b)
             rcm_err = rcm_st.error_m
+            rcm_gap = self._rcm_gap(q, rcm_st)
+        else:
+            T, J_r = self.model.camera_jacobian(q)
 
         # Estimation: roll the filter forward with the camera motion applied since last cycle.
         if self._t_last is not None and self._J_last is not None:
@@ -316,7 +319,7 @@ class Controller:
             self._J_last = None
             self._U[:] = 0.0
             return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
-                               rcm_error_m=rcm_err)
+                               rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
 
         s0 = self.kf.s.copy()
         s0_px = self.c_px + self.f * s0
@@ -375,6 +378,7 @@ class Controller:
             "h_px2": h_px2,
             "sigma_s_px": sigma_px,
             "rcm_error_m": rcm_err,
+            "rcm_gap_m": rcm_gap,
         }
 
         if self._inactive(x, mu):
@@ -424,7 +428,7 @@ class Controller:
         eps = xs[p.nu : p.nu + p.Np]
         slack = float(np.max(eps, initial=0.0))
         rcm_slack_mm = float(xs[-1]) if p.rcm is not None else 0.0
-        rcm_gap = self._rcm_gap(q, u0, rcm_st) if rcm_lin is not None else 0.0
+
         slack_used = slack > 1e-6
         if slack_used:
             self.counters["slack_used"] += 1
@@ -441,7 +445,7 @@ class Controller:
         stage["total"] = (time.perf_counter_ns() - t0) / 1e3
         return CycleOutput(
             qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,
-            rcm_gap_m=rcm_gap, rcm_slack_mm=rcm_slack_mm,
+            rcm_slack_mm=rcm_slack_mm,
             solve_us=solve_us, active=True, stage_us=stage, cbf_active=_rows_active(qp, xs, "cbf"),
             **common,  # type: ignore[arg-type]
         )
@@ -523,14 +527,17 @@ class Controller:
         d = s1 - s_bar[1]
         return float(d @ d)
 
-    def _rcm_gap(self, q: Array, u0: Array, st: RcmState | None) -> float:
-        """Exact minus linearized lateral RCM error of the first step, ``|e(q0 + dt u0) -
-        (e_0 + J_e dt u0)|`` [m] (the rows' exactness check, second order in the step)."""
-        if self.rcm is None or st is None:
+    def _rcm_gap(self, q: Array, st: RcmState) -> float:
+        """Exact minus linearized lateral RCM error over the step actually taken since the last
+        cycle: ``|e(q) - (e(q_prev) + J_e(q_prev) (q - q_prev))|`` [m] (the rows' exactness
+        check, second order in the step; free: ``e(q)`` is needed anyway). 0 on the first cycle.
+        """
+        prev = self._rcm_prev
+        self._rcm_prev = (q.copy(), st.lateral_m, st.J_lateral)
+        if prev is None:
             return 0.0
-        dq = self.params.dt_s * u0
-        e_exact, _ = self.rcm.error(q + dq)
-        d = e_exact - (st.lateral_m + st.J_lateral @ dq)
+        q_p, e_p, J_p = prev
+        d = st.lateral_m - (e_p + J_p @ (q - q_p))
         return float(np.sqrt(d @ d))
 
     def _pixel_to_base(self, s_px: Array, depth_m: float) -> Array:

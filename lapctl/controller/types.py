@@ -78,7 +78,8 @@ class CycleOutput:
     slack_used: bool = False
     cbf_gap: float = 0.0
     # Trocar (NaN when none is configured): the model's lateral RCM error at this cycle's joint
-    # state [m], the first step's exact-minus-linearized gap [m] and the RCM slack [mm].
+    # state [m], the exact-minus-linearized error over the step taken since the last cycle [m]
+    # (the RCM rows' exactness check) and the RCM slack [mm].
     rcm_error_m: float = float("nan")
     rcm_gap_m: float = 0.0
     rcm_slack_mm: float = 0.0

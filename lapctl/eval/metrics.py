@@ -209,14 +209,17 @@ def gap_closed(baseline: float, learned: float, oracle: float) -> float:
 
 
 def rcm_error_max_mm(rcm_error_m: ArrayLike) -> float:
-    """Largest lateral RCM error of a run [mm] (distance of the port to the true shaft line)."""
+    """Largest lateral RCM error of a run [mm] (distance of the port to the shaft line; NaN
+    entries, cycles without an estimate, are left out; NaN when none is left)."""
     e = np.asarray(rcm_error_m, dtype=float)
+    e = e[np.isfinite(e)]
     return float(np.max(e) * 1e3) if e.size else float("nan")
 
 
 def rcm_error_rms_mm(rcm_error_m: ArrayLike) -> float:
     """Root mean square lateral RCM error over a run [mm]."""
     e = np.asarray(rcm_error_m, dtype=float)
+    e = e[np.isfinite(e)]
     return float(np.sqrt(np.mean(e * e)) * 1e3) if e.size else float("nan")
 
 

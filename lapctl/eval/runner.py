@@ -90,6 +90,8 @@ class Trace:
     s_horizon_px: Array = field(default_factory=lambda: np.zeros((0, 2)))
     # The true shaft against the simulated port (lapctl/sim/trocar.py) [m], (K,).
     rcm_error_m: Array = field(default_factory=lambda: np.zeros(0))
+    # The controller's own model of it at the reported joints (NaN without a trocar) [m].
+    rcm_model_error_m: Array = field(default_factory=lambda: np.zeros(0))
 
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[Array, Array] | None:
@@ -154,6 +156,7 @@ def run_closed_loop(
         gp_var=np.full(K, np.nan),
         s_horizon_px=nan2.copy(),
         rcm_error_m=np.zeros(K),
+        rcm_model_error_m=np.full(K, np.nan),
     )
     with_gp = ctrl.preset.gp and oracle is None
     last_target: tuple[str, str] | None = None
@@ -185,6 +188,7 @@ def run_closed_loop(
         tr.qd_rad_s[k] = qd
         tr.camera_m[k] = obs.camera_position_m
         tr.rcm_error_m[k] = obs.rcm_error_m
+        tr.rcm_model_error_m[k] = out.rcm_error_m
         tr.h_px2[k] = out.h_px2
         tr.sigma_s_px[k] = out.sigma_s_px
         tr.slack[k] = out.slack
@@ -225,6 +229,7 @@ def run_metrics(
         "est_rmse": m.est_rmse(disturbed.s_est_px, s, r),
         "rcm_error_max_mm": m.rcm_error_max_mm(disturbed.rcm_error_m),
         "rcm_error_rms_mm": m.rcm_error_rms_mm(disturbed.rcm_error_m),
+        "rcm_model_error_max_mm": m.rcm_error_max_mm(disturbed.rcm_model_error_m),
         "active_share": float(np.mean(disturbed.active)),
         "slack_share": float(np.mean(disturbed.slack > 1e-6)),
         "sigma_s_mean_px": float(np.mean(disturbed.sigma_s_px)),

@@ -138,9 +138,16 @@ class RcmModel:
         zw = float(z @ w)
         e = w - zw * z
         Jv, Jw = J_b[:3], J_b[3:]
-        zx_Jw = skew(z) @ Jw  # [z]x J_w (3, n)
-        J_e = -(Jv - np.outer(z, z @ Jv)) + zw * zx_Jw + np.outer(z, w @ zx_Jw)
-        J_d = z @ Jv + w @ zx_Jw
+        # [z]x J_w written out (np.cross and a skew matrix cost more than the rest here).
+        zx_Jw = np.empty_like(Jw)
+        zx_Jw[0] = z[1] * Jw[2] - z[2] * Jw[1]
+        zx_Jw[1] = z[2] * Jw[0] - z[0] * Jw[2]
+        zx_Jw[2] = z[0] * Jw[1] - z[1] * Jw[0]
+        zJv = z @ Jv
+        wzJw = w @ zx_Jw
+        J_e = zw * zx_Jw - Jv
+        J_e += z[:, None] * (zJv + wzJw)[None, :]
+        J_d = zJv + wzJw
         return RcmState(e, -zw, z, R @ self.basis_in_camera, J_e, J_d)
 
 

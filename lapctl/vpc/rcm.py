@@ -16,6 +16,9 @@ Units are mm so that the rows and the slack are of order one.
 
 from __future__ import annotations
 
+import weakref
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -36,29 +39,53 @@ def rcm_steps(Np: int, Nc: int) -> Array:
     return np.unique(np.r_[np.arange(1, min(Nc, Np) + 1), Np])
 
 
+@dataclass(frozen=True)
+class _RcmStructure:
+    steps: Array          # (S,) 1-based prediction steps with rows
+    Ci: Array             # (S, Nc) dt * move-blocking counts of those steps
+    A_tmpl: Array         # (S (M + 2), nx): zeros, -1 in the RCM slack's column
+    lo: Array             # (S (M + 2),) all -inf
+    b_const: Array        # (M + 2,) tol cos(pi / M), then d_max, -d_min
+
+
+_STRUCTURES: weakref.WeakKeyDictionary[VpcParams, _RcmStructure] = weakref.WeakKeyDictionary()
+# Row directions over [e_x, e_y, d] (M + 2, 3): the polygon's normals, then +d and -d.
+_N_EXT = np.zeros((RCM_SIDES + 2, 3))
+_N_EXT[:RCM_SIDES, :2] = RCM_NORMALS
+_N_EXT[RCM_SIDES, 2] = 1.0
+_N_EXT[RCM_SIDES + 1, 2] = -1.0
+
+
+def _structure(p: VpcParams, C: Array) -> _RcmStructure:
+    st = _STRUCTURES.get(p)
+    if st is None:
+        assert p.rcm is not None
+        steps = rcm_steps(p.Np, p.Nc)
+        rows = steps.shape[0] * (RCM_SIDES + 2)
+        A = np.zeros((rows, p.nx))
+        A[:, -1] = -1.0
+        b = np.empty(RCM_SIDES + 2)
+        b[:RCM_SIDES] = p.rcm.tolerance_mm * RCM_APOTHEM
+        b[RCM_SIDES] = p.rcm.insertion_max_mm
+        b[RCM_SIDES + 1] = -p.rcm.insertion_min_mm
+        st = _RcmStructure(steps, p.dt_s * C[steps - 1], A, np.full(rows, -np.inf), b)
+        _STRUCTURES[p] = st
+    return st
+
+
 def rcm_rows(p: VpcParams, x: VpcInputs, C: Array) -> Rows:
     """RCM rows ``(A, l, u)`` over ``x``; ``C`` the move-blocking counts (Np, Nc)."""
     rp, lin = p.rcm, x.rcm
     if rp is None or lin is None:
         raise ValueError("rcm_rows needs VpcParams.rcm and VpcInputs.rcm")
-    steps = rcm_steps(p.Np, p.Nc)
-    M = RCM_SIDES
-    per = M + 2
-    # Row matrix per joint displacement: (M + 2, n): polygon normals, then +d and -d.
-    G = np.empty((per, p.n))
-    G[:M] = RCM_NORMALS @ lin.J_mm
-    G[M] = lin.Jd_mm
-    G[M + 1] = -lin.Jd_mm
-    b0 = np.empty(per)
-    b0[:M] = rp.tolerance_mm * RCM_APOTHEM - RCM_NORMALS @ lin.e0_mm
-    b0[M] = rp.insertion_max_mm - lin.d0_mm
-    b0[M + 1] = lin.d0_mm - rp.insertion_min_mm
-    Ci = p.dt_s * C[steps - 1]  # (S, Nc)
-    S = steps.shape[0]
-    A = np.zeros((S * per, p.nx))
-    A[:, : p.nu] = (Ci[:, None, :, None] * G[None, :, None, :]).reshape(S * per, p.nu)
-    A[:, -1] = -1.0
-    return A, np.full(S * per, -np.inf), np.tile(b0, S)
+    st = _structure(p, C)
+    # Per joint displacement (M + 2, n): normals . J_e, then +J_d and -J_d.
+    G = _N_EXT @ np.vstack([lin.J_mm, lin.Jd_mm[None, :]])
+    b0 = st.b_const - _N_EXT @ np.append(lin.e0_mm, lin.d0_mm)
+    S, per = st.Ci.shape[0], RCM_SIDES + 2
+    A = st.A_tmpl.copy()
+    A[:, : p.nu] = (st.Ci[:, None, :, None] * G[None, :, None, :]).reshape(S * per, p.nu)
+    return A, st.lo, np.tile(b0, S)
 
 
 def rcm_predicted(lin_e0: Array, lin_J: Array, dq: Array) -> Array:

@@ -133,3 +133,10 @@ def test_gap_closed_numbers() -> None:
     assert mm.gap_closed(0.08, 0.02, 0.02) == pytest.approx(1.0)
     assert mm.gap_closed(0.08, 0.09, 0.02) == pytest.approx(-1 / 6)
     assert np.isnan(mm.gap_closed(0.08, 0.05, 0.08))  # no gap to close
+
+
+def test_rcm_error_metrics_known_numbers() -> None:
+    e = np.array([0.0, 3e-4, 4e-4, np.nan])
+    assert m.rcm_error_max_mm(e) == pytest.approx(0.4)
+    assert m.rcm_error_rms_mm(e) == pytest.approx(np.sqrt((0.09 + 0.16) / 3))
+    assert np.isnan(m.rcm_error_max_mm(np.full(3, np.nan)))

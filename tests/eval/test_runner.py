@@ -128,3 +128,25 @@ def test_mac_until_each_target() -> None:
     assert met["mac_until_A"] == pytest.approx(expected)
     assert met["mac_until_B"] == pytest.approx(met["mac"])
     assert met["mac"] > met["mac_until_A"] > 0.0
+
+
+def test_software_rcm_holds_the_port_that_free_motion_levers(exit_scenario: Scenario) -> None:
+    # Exact kinematics (no DH error, no payload): what the software RCM can promise. The wall
+    # pushes back on whatever error there is.
+    scn = exit_scenario.model_copy(update={"disturbances": make_scenario(
+        disturbances={"body_wall": {}, "friction": {}, "cable_elasticity": {}}).disturbances})
+    cfg = load_scenario_config(scn)
+    assert cfg.robot.rcm == "software" and cfg.robot.trocar is not None
+    free_cfg = cfg.model_copy(update={"robot": cfg.robot.model_copy(
+        update={"rcm": "none", "trocar": None})})
+    held = run_metrics(cfg, run_closed_loop(cfg, scn, "visionsafe", 0), None)
+    free = run_metrics(free_cfg, run_closed_loop(free_cfg, scn, "visionsafe", 0), None)
+    assert held["fovsr"] == free["fovsr"] == 1.0
+    assert free["rcm_error_max_mm"] > 5.0  # the shaft levers the port by millimetres
+    assert np.isnan(free["rcm_model_error_max_mm"])  # the controller knows of no port
+    # The QP keeps the planned error within the tolerance; the arm executes the plan late
+    # (cable lag) and not quite in the commanded direction (friction): about 0.1 mm more.
+    tol_mm = cfg.robot.trocar.lateral_tolerance_m * 1e3
+    assert tol_mm < held["rcm_model_error_max_mm"] <= tol_mm + 0.2
+    assert held["rcm_error_max_mm"] <= 0.5
+    assert held["rcm_error_rms_mm"] <= held["rcm_error_max_mm"]

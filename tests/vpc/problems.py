@@ -17,7 +17,12 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def default_cfg() -> LapctlConfig:
-    return load_config(ROOT / "configs" / "default.toml")
+    """configs/default.toml without the wall-clock solve budget: these tests check numbers and
+    behaviour, and a 4 ms budget failed first solves when the shared machine was busy (the
+    budget is the daemon's rule, tested there)."""
+    from lapctl.eval.runner import lockstep_config
+
+    return lockstep_config(load_config(ROOT / "configs" / "default.toml"))
 
 
 def no_trocar_cfg() -> LapctlConfig:
