@@ -213,6 +213,14 @@ class ControllerConfig(Strict):
     sigma_u_rad_s: NonNegFloat = 0.0
     slack_linear_weight: PositiveFloat = 1.0e3
     slack_quadratic_weight: PositiveFloat = 1.0e4
+    # Each instrument tip's own barrier slack (virtual point of two tips, per-tip FoV rows).
+    tip_slack_linear_weight: PositiveFloat = 1.0e3
+    tip_slack_quadratic_weight: PositiveFloat = 1.0e4
+    # The tips' barriers hold each tip's estimate this far inside the FoV radius [px]: with no
+    # tracking cost on a single tip, a tip pushed out rides its barrier, and estimation error
+    # (noise, latency, model error) decides which side of r the true tip is. 30 px: about two
+    # std of the 13 px image noise (1 mm at 80 mm).
+    tip_margin_px: NonNegFloat = 30.0
     cbf_form: Literal["linearized", "polygon"] = "linearized"
     cbf_polygon_sides: Annotated[int, Field(ge=4, le=64)] = 16
     # Classical VPC holds still once the target's image is this close to the FoV centre [px]
@@ -276,6 +284,29 @@ class EstimatorConfig(Strict):
     # Virtual point (experiment section): w_l = w_max * clip(1 - dist / d0, 0, 1).
     target_weight_max: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.4
     target_weight_distance_px: PositiveFloat = 300.0
+    # Virtual mode: one filter per tip (ids in `tools`; empty = the first `max_tips` ids seen
+    # that are not the target). A tip unmeasured (no camera, no kinematics) for `max_coast_s`
+    # loses its track; a camera measurement younger than `fresh_s` counts as fresh.
+    tools: list[str] = []
+    max_tips: Annotated[int, Field(ge=1, le=8)] = 2
+    max_coast_s: PositiveFloat = 1.0
+    fresh_s: PositiveFloat = 0.1
+    # One FoV barrier row set per tip (visionsafe presets); when the tips are too far apart to
+    # fit in the view, only `priority_tip` keeps its barrier (unset: `tip_id`, the active tool).
+    tip_barriers: bool = True
+    priority_tip: str | None = None
+    # in/instruments (tip positions in `base` from the instrument arms' kinematics): delay from
+    # measurement to the report's stamp [s] and position noise std [m]; `use_instruments`
+    # false ignores them.
+    use_instruments: bool = True
+    instruments_latency_s: NonNegFloat = 0.0
+    instruments_std_m: PositiveFloat = 0.002
+
+    @model_validator(mode="after")
+    def _check(self) -> EstimatorConfig:
+        if len(set(self.tools)) != len(self.tools):
+            raise ValueError(f"tools repeat: {self.tools}")
+        return self
 
 
 # --------------------------------------------------------------------------- daemon

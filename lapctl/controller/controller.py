@@ -16,14 +16,16 @@ from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput, CycleStatus, KeypointFrame, Target
 from lapctl.estimation.kalman import ImagePointFilter
+from lapctl.estimation.tips import TipState, TipTracker
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.fallback import bounded_mean
 from lapctl.kinematics.rcm import RcmModel, RcmState
-from lapctl.vpc.build import build_qp
+from lapctl.vpc.build import build_qp, structure
+from lapctl.vpc.constraints import tip_cbf_rows
 from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
-from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, VpcInputs, VpcParams
+from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, TipInputs, VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
@@ -39,6 +41,27 @@ class _Frame:
     capture_s: float
     z: Array          # tracked point [f-units]
     depth_m: float
+
+
+@dataclass
+class _TipFrame:
+    capture_s: float
+    points: dict[str, tuple[Array, float | None]]  # id -> (z [f-units], depth_m or None)
+
+
+# Priority rule hysteresis: the tips "cannot both fit" when their predicted separation exceeds
+# the diameter 2 (rho - margin) of the disk their barriers allow, and fit again below this share
+# of it.
+_CONFLICT_ENTER = 1.0
+_CONFLICT_EXIT = 0.9
+
+
+def n_tip_slots(cfg: LapctlConfig) -> int:
+    """Tip slots of the per-tip barrier (0 unless the virtual point of several tips is tracked)."""
+    est = cfg.estimator
+    if est.tracked != "virtual" or not est.tip_barriers:
+        return 0
+    return len(est.tools) or est.max_tips
 
 
 def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
@@ -83,6 +106,10 @@ def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
         cbf_form=c.cbf_form,
         polygon_sides=c.cbf_polygon_sides,
         rcm=rcm,
+        n_tips=n_tip_slots(cfg),
+        tip_rho1=c.tip_slack_linear_weight,
+        tip_rho2=c.tip_slack_quadratic_weight,
+        tip_margin=c.tip_margin_px / f,
     )
 
 
@@ -126,6 +153,14 @@ class Controller:
             est.accel_std_px_s2 / self.f,
             est.initial_velocity_std_px_s / self.f,
         )
+        # Virtual point of several tips: one filter per tip (DESIGN section 5, issue 13).
+        self.virtual = est.tracked == "virtual"
+        self.tracker = TipTracker(
+            list(est.tools), est.max_tips,
+            est.measurement_std_px / self.f, est.accel_std_px_s2 / self.f,
+            est.initial_velocity_std_px_s / self.f, est.max_coast_s, est.fresh_s,
+            cfg.camera.working_depth_m,
+        )
         self.features = list(cfg.gp.features)
         dims = {"s": 2, "u": self.n, "q": self.n}
         self.gp = ResidualGP(cfg.gp, n_inputs=sum(dims[k] for k in self.features))
@@ -149,6 +184,10 @@ class Controller:
             "gp_rejected": 0,
             "solve_failed": 0,
             "slack_used": 0,
+            "frames_partial": 0,
+            "points_dropped": 0,
+            "tip_slack_used": 0,
+            "tip_priority_cycles": 0,
         }
         self.reset()
 
@@ -186,6 +225,12 @@ class Controller:
         self._target: Target | None = None
         self._target_base: Array | None = None
         self._tips: dict[str, Array] = {}
+        self.tracker.reset()
+        self._tip_J: dict[str, Array] = {}
+        self._pending_tips: list[_TipFrame] = []
+        self._last_tip_capture_s = -np.inf
+        self._pending_kin: tuple[float | None, dict[str, Array]] | None = None
+        self._conflict = False
         self._interval_ok = True
         self._u_samples: list[Array] = []
         self._cmd_disp: deque[tuple[float, Array]] = deque()
@@ -205,18 +250,39 @@ class Controller:
         else:
             self._target_base = None
 
-    def on_instruments(self, tips: dict[str, tuple[float, float, float]]) -> None:
-        """Instrument tip positions in ``base`` [m] (from the instrument arms' kinematics)."""
+    def on_instruments(
+        self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
+    ) -> None:
+        """Instrument tip positions in ``base`` [m] (from the instrument arms' kinematics),
+        reported at ``stamp_ns`` (None: now). In virtual mode they are fused into the tips'
+        filters at the next :meth:`step`, measured ``estimator.instruments_latency_s`` earlier."""
         self._tips = {k: np.asarray(v, dtype=float) for k, v in tips.items()}
+        if self.virtual and self.cfg.estimator.use_instruments:
+            cap = None if stamp_ns is None else stamp_ns * 1e-9
+            self._pending_kin = (cap, dict(self._tips))
 
     def on_keypoints(self, frame: KeypointFrame, now_ns: int) -> None:
         """Queue a camera frame; it is fused at the next :meth:`step`."""
         self.counters["frames"] += 1
+        for _, why in frame.dropped:
+            key = f"points_dropped_{why}"
+            self.counters[key] = self.counters.get(key, 0) + 1
+            self.counters["points_dropped"] += 1
         cap_s = frame.frame_stamp_ns * 1e-9
         now_s = now_ns * 1e-9
         est = self.cfg.estimator
         if now_s - cap_s > est.max_latency_s:
             self.counters["frames_stale"] += 1
+            return
+        if self.virtual:
+            if cap_s <= self._last_tip_capture_s:
+                self.counters["frames_out_of_order"] += 1
+                return
+            self._last_tip_capture_s = cap_s
+            pts = self._tip_points(frame)
+            if not pts:
+                self.counters["frames_without_point"] += 1
+            self._pending_tips.append(_TipFrame(cap_s, pts))
             return
         last = self._pending[-1] if self._pending else self._last_frame
         if last is not None and cap_s <= last.capture_s:
@@ -300,6 +366,10 @@ class Controller:
                 else:
                     v = self._u_applied
                 self.kf.predict(t_s, dt * (self._J_last @ v))
+                if self.virtual:
+                    self.tracker.predict(
+                        t_s, {k: dt * (Jk @ v) for k, Jk in self._tip_J.items()}
+                    )
                 # EQy forms the GP targets against the model's prediction, which uses the
                 # command: friction and cable lag stay in what the GP learns.
                 self._cmd_disp.append((t_s, dt * (self._J_last @ self._u_applied)))
@@ -307,25 +377,54 @@ class Controller:
                     self._cmd_disp.popleft()
         self._qd_meas_prev = qd_meas
         self._t_last = t_s
+        if self.virtual:
+            self.tracker.t_s = t_s
+            self._fuse_tips(T, t_s)
         for fr in self._pending:
             self._fuse(fr, t_s)
         self._pending.clear()
 
-        coast_limit = self.cfg.watchdog.keypoint_timeout_s
-        if not self.kf.initialized or t_s - self.kf.last_update_s > coast_limit:
-            if self.kf.initialized and t_s - self.kf.last_update_s > 4 * coast_limit:
-                self.kf.reset()
-            self._u_commanded = zero
-            self._J_last = None
-            self._U[:] = 0.0
-            return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
-                               rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
-
-        s0 = self.kf.s.copy()
+        tips: list[TipState | None] = []
+        common: dict[str, object] = {}
+        if self.virtual:
+            tips = self.tracker.states()
+            vs = self._virtual_state(T, J_r, tips)
+            if vs is None:
+                self._u_commanded = zero
+                self._J_last = None
+                self._tip_J = {}
+                self._U[:] = 0.0
+                return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no tip tracked",
+                                   rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
+            s0, drift, Sigma0, J, self._depth_m, vp_fresh = vs
+            common["tips_px"] = {
+                st.id: (float(self.c_px[0] + self.f * st.s[0]),
+                        float(self.c_px[1] + self.f * st.s[1]))
+                for st in tips if st is not None
+            }
+            common["tips_fresh"] = {st.id: st.fresh for st in tips if st is not None}
+            common["vp_fresh"] = vp_fresh
+        else:
+            coast_limit = self.cfg.watchdog.keypoint_timeout_s
+            if not self.kf.initialized or t_s - self.kf.last_update_s > coast_limit:
+                if self.kf.initialized and t_s - self.kf.last_update_s > 4 * coast_limit:
+                    self.kf.reset()
+                self._u_commanded = zero
+                self._J_last = None
+                self._U[:] = 0.0
+                return CycleOutput(
+                    qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
+                    rcm_error_m=rcm_err, rcm_gap_m=rcm_gap,
+                )
+            s0 = self.kf.s.copy()
+            s0_px = self.c_px + self.f * s0
+            J = self.model.image_jacobian(s0_px, self._depth_m, J_r) / self.f
+            drift = self.kf.s_dot.copy()
+            Sigma0 = self.kf.position_cov
+            last = self._last_frame
+            common["vp_fresh"] = last is not None and t_s - last.capture_s <= self.cfg.estimator.fresh_s
         s0_px = self.c_px + self.f * s0
-        J = self.model.image_jacobian(s0_px, self._depth_m, J_r) / self.f
         self._J_last = J
-        drift = self.kf.s_dot.copy()
         t1 = time.perf_counter_ns()
 
         # Linearization trajectory: the previous solution shifted by one step.
@@ -338,21 +437,21 @@ class Controller:
         s_bar[1:] = s0 + p.dt_s * np.cumsum(vel, axis=0)
 
         # GP: mean and variance along the horizon at the linearization points (EQpred, EQcov).
+        var_gp: Array | None = None  # GP variances along the horizon, when the GP is used
         if self.residual_oracle is not None:
             mu = np.asarray(self.residual_oracle(J, steps, p.dt_s), dtype=float)
             sigma = np.zeros(p.Np + 1)
         elif self.preset.gp:
             Z = self._features(s_bar[:-1], steps, q)
-            mu, var = self.gp.predict(Z)
+            mu, var_gp = self.gp.predict(Z)
             gpc = self.cfg.gp
-            mu = bounded_mean(mu, var, self.gp.prior_variance(Z), steps @ J.T,
+            mu = bounded_mean(mu, var_gp, self.gp.prior_variance(Z), steps @ J.T,
                               gpc.mean_max_ratio, gpc.min_confidence)
-            sigma = propagate_sigma_s(
-                self.kf.position_cov, var, p.dt_s, self.cfg.gp.process_noise_variance
-            )
+            sigma = propagate_sigma_s(Sigma0, var_gp, p.dt_s, gpc.process_noise_variance)
         else:
             mu = np.zeros((p.Np, 2))
             sigma = np.zeros(p.Np + 1)
+        tip_inputs = self._tip_inputs(tips, steps, var_gp)
         self._mu_prev = mu
         t2 = time.perf_counter_ns()
 
@@ -371,15 +470,18 @@ class Controller:
             )
         x = VpcInputs(
             s0=s0, J=J, drift=drift, mu=mu, sigma=sigma, q0=q, u_prev=self._u_applied,
-            s_bar=s_bar, target=target_s, J_target=J_target, rcm=rcm_lin,
+            s_bar=s_bar, target=target_s, J_target=J_target, rcm=rcm_lin, tips=tip_inputs,
         )
-        common: dict[str, object] = {
+        common.update({
             "s_px": (float(s0_px[0]), float(s0_px[1])),
             "h_px2": h_px2,
             "sigma_s_px": sigma_px,
             "rcm_error_m": rcm_err,
             "rcm_gap_m": rcm_gap,
-        }
+        })
+        if self._conflict:
+            common["tip_priority"] = self._priority_id(tips)
+            self.counters["tip_priority_cycles"] += 1
 
         if self._inactive(x, mu):
             self._U[:] = 0.0
@@ -432,6 +534,11 @@ class Controller:
         slack_used = slack > 1e-6
         if slack_used:
             self.counters["slack_used"] += 1
+        if p.n_tips:
+            tip_slack = float(np.max(xs[p.nu + p.Np :], initial=0.0))
+            common["tip_slack"] = tip_slack
+            if tip_slack > 1e-6:
+                self.counters["tip_slack_used"] += 1
         gap = self._cbf_gap(x, mu, sigma, u0, s_bar)
         self._u_commanded = u0.copy()
         common["s_next_px"] = self._next_px(x, mu, u0)
@@ -495,7 +602,14 @@ class Controller:
             # Keep the margins of the enhanced preset satisfied by the zero input too.
             r_in = min(r_in, float(np.min(p.r_fov - max(p.beta, p.kappa_s) * x.sigma[1:])))
         inside = float(np.max(np.sum(S0 * S0, axis=1))) <= r_in * r_in
-        return bool(inside and float(x.s0 @ x.s0) <= p.r_comfort**2)
+        if not (inside and float(x.s0 @ x.s0) <= p.r_comfort**2):
+            return False
+        if p.n_tips and any(t.active for t in x.tips):
+            # Zero input must satisfy every tip's barrier too (the QP is skipped).
+            _, _, b = tip_cbf_rows(p, x, structure(p).C)
+            if float(np.min(b)) < 0.0:
+                return False
+        return True
 
     def _target_reached(self, x: VpcInputs) -> bool:
         """Classical VPC holds still at the target: its image within ``target_tolerance_px`` of
@@ -597,6 +711,162 @@ class Controller:
         if vp is None:
             return None
         return vp.s_px, vp.depth_m
+
+    # ------------------------------------------------------------------ tips (virtual mode)
+
+    def _tip_points(self, frame: KeypointFrame) -> dict[str, tuple[Array, float | None]]:
+        """The frame's instrument points by id [f-units] (target and low-confidence left out)."""
+        est, cam = self.cfg.estimator, self.cfg.camera
+        target_id = self._target.id if self._target is not None else None
+        out: dict[str, tuple[Array, float | None]] = {}
+        for k in frame.points:
+            if k.conf < est.min_confidence or k.id == target_id:
+                continue
+            d = k.depth_m
+            if d is not None and not cam.min_depth_m <= d <= cam.max_depth_m:
+                d = None
+            out[k.id] = ((np.array([k.u_px, k.v_px]) - self.c_px) / self.f, d)
+        return out
+
+    def _fuse_tips(self, T: Array, t_s: float) -> None:
+        """Fuse queued kinematic reports and camera frames into the tips' filters; a frame that
+        measured every live tip also becomes a virtual-point frame (Kalman + GP samples)."""
+        tr = self.tracker
+        est = self.cfg.estimator
+        if self._pending_kin is not None:
+            stamp_s, tips = self._pending_kin
+            self._pending_kin = None
+            cap = (t_s if stamp_s is None else min(stamp_s, t_s)) - est.instruments_latency_s
+            R, o = T[:3, :3], T[:3, 3]
+            for tid, p_base in tips.items():
+                p_cam = R.T @ (p_base - o)
+                d = float(p_cam[2])
+                if d < 1e-3:  # behind or at the lens: no image point
+                    continue
+                z = (self.model.camera.project(p_cam) - self.c_px) / self.f
+                std = est.instruments_std_m / d  # [f-units]: f * std / d / f
+                tr.update_kinematic(tid, z, cap, std * std, d)
+        for fr in self._pending_tips:
+            for tid, (z, dz) in fr.points.items():
+                tr.update_camera(tid, z, fr.capture_s, dz)
+            live = [st.id for st in tr.states() if st is not None]
+            if live and all(tid in fr.points for tid in live):
+                vp = self._vp_measure(T, {tid: fr.points[tid] for tid in live}, fr.capture_s)
+                if vp is not None:
+                    self._pending.append(vp)
+            elif fr.points:
+                self.counters["frames_partial"] += 1
+        self._pending_tips.clear()
+
+    def _vp_measure(
+        self, T: Array, pts: dict[str, tuple[Array, float | None]], capture_s: float
+    ) -> _Frame | None:
+        """The virtual point measured by one frame that saw every live tip (for the GP)."""
+        wd = self.cfg.camera.working_depth_m
+        tips = {
+            k: (self.c_px + self.f * z, d if d is not None else self.tracker_depth(k, wd))
+            for k, (z, d) in pts.items()
+        }
+        est = self.cfg.estimator
+        vp = virtual_point(
+            tips, self._target_px(T), est.target_weight_max, est.target_weight_distance_px
+        )
+        if vp is None:
+            return None
+        return _Frame(capture_s, (vp.s_px - self.c_px) / self.f, vp.depth_m)
+
+    def tracker_depth(self, tip_id: str, default: float) -> float:
+        """The depth [m] the tip's track holds (``default`` without a track)."""
+        st = self.tracker.live().get(tip_id)
+        return default if st is None else st.depth_m
+
+    def _virtual_state(
+        self, T: Array, J_r: Array, tips: list[TipState | None]
+    ) -> tuple[Array, Array, Array, Array, float, bool] | None:
+        """``(s0, drift, Sigma0, J, depth_m, fresh)`` of ``p_v`` formed from the tips' STATES
+        (not from what is visible now): weights as in :func:`virtual_point` over the live
+        tracks; ``J = sum w_j J_j (+ w_l J_target)``, ``Sigma0 = sum w_j^2 P_j``."""
+        live = [st for st in tips if st is not None]
+        if not live:
+            return None
+        est = self.cfg.estimator
+        tgt = self._target_px(T)
+        px = {st.id: (self.c_px + self.f * st.s, st.depth_m) for st in live}
+        vp = virtual_point(px, tgt, est.target_weight_max, est.target_weight_distance_px)
+        assert vp is not None
+        n = self.n
+        J = np.zeros((2, n))
+        drift = np.zeros(2)
+        Sigma0 = np.zeros((2, 2))
+        self._tip_J = {}
+        for st in live:
+            w = vp.weights.get(st.id, 0.0)
+            Jj = self.model.image_jacobian(px[st.id][0], st.depth_m, J_r) / self.f
+            self._tip_J[st.id] = Jj
+            J += w * Jj
+            drift += w * st.s_dot
+            Sigma0 += w * w * st.cov
+        w_l = vp.weights.get("target", 0.0)
+        if w_l > 0.0 and tgt is not None:
+            J += w_l * self.model.image_jacobian(tgt[0], tgt[1], J_r) / self.f
+        fresh = all(st.fresh for st in live)
+        return (vp.s_px - self.c_px) / self.f, drift, Sigma0, J, float(vp.depth_m), fresh
+
+    def _priority_id(self, tips: list[TipState | None]) -> str:
+        """The tip that keeps its barrier when the tips cannot all fit (the active tool,
+        ``estimator.priority_tip`` or else ``tip_id``; without its track, the first live slot)."""
+        est = self.cfg.estimator
+        want = est.priority_tip or est.tip_id
+        live = [st.id for st in tips if st is not None]
+        return want if want in live else (live[0] if live else "")
+
+    def _tip_inputs(
+        self, tips: list[TipState | None], steps: Array, var: Array | None
+    ) -> tuple[TipInputs, ...]:
+        """The per-tip barrier slots (:class:`TipInputs`), with the priority rule applied."""
+        p = self.params
+        if not p.n_tips:
+            return ()
+        out: list[TipInputs] = []
+        ends: dict[str, Array] = {}
+        sig_min = np.inf
+        for slot in range(p.n_tips):
+            st = tips[slot] if slot < len(tips) else None
+            Jj = None if st is None else self._tip_J.get(st.id)
+            if st is None or Jj is None:
+                z2 = np.zeros(2)
+                out.append(TipInputs(z2, np.zeros((2, self.n)), z2, np.zeros((p.Np + 1, 2)),
+                                     np.zeros(p.Np + 1), active=False))
+                continue
+            vel = steps @ Jj.T + st.s_dot[None, :] + self._mu_prev
+            sb = np.empty((p.Np + 1, 2))
+            sb[0] = st.s
+            sb[1:] = st.s + p.dt_s * np.cumsum(vel, axis=0)
+            if var is not None:
+                sig = propagate_sigma_s(st.cov, var, p.dt_s, self.cfg.gp.process_noise_variance)
+            else:
+                sig = np.zeros(p.Np + 1)
+            sig_min = min(sig_min, float(sig[-1]))
+            ends[st.id] = sb[-1]
+            out.append(TipInputs(st.s.copy(), Jj, st.s_dot.copy(), sb, sig))
+        # Priority rule: tips farther apart than (a share of) the view's diameter cannot both
+        # stay inside; only the priority tip keeps its barrier (the others' rows go inert).
+        rho = p.r_fov - (p.beta * sig_min if var is not None and np.isfinite(sig_min) else 0.0)
+        rho = max(rho - p.tip_margin, p.rho_min_fraction * p.r_fov)
+        prio = self._priority_id(tips)
+        far = False
+        if prio in ends and len(ends) > 1:
+            sep = max(float(np.linalg.norm(e - ends[prio])) for e in ends.values())
+            share = _CONFLICT_EXIT if self._conflict else _CONFLICT_ENTER
+            far = sep > share * 2.0 * rho
+        self._conflict = far
+        if far:
+            out = [
+                t if (slot < len(tips) and tips[slot] is not None and tips[slot].id == prio)  # type: ignore[union-attr]
+                else TipInputs(t.s0, t.J, t.drift, t.s_bar, t.sigma, active=False)
+                for slot, t in enumerate(out)
+            ]
+        return tuple(out)
 
     def _fuse(self, fr: _Frame, t_s: float) -> None:
         """Kalman update with a frame, then maybe a GP residual sample (EQy).

@@ -28,6 +28,8 @@ class KeypointFrame:
 
     frame_stamp_ns: int
     points: tuple[Keypoint, ...]
+    # Points the decoder dropped from this frame: (id, reason) (outside the image or depth range).
+    dropped: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -87,3 +89,12 @@ class CycleOutput:
     active: bool = False
     stage_us: dict[str, float] = field(default_factory=dict)
     error: str = ""
+    # Virtual point of several tips: each live tip's estimate [px], whether a camera frame
+    # measured it within estimator.fresh_s (else it is predicted / from kinematics), whether
+    # the tracked point rests on fresh measurements only, the tip slack used, and the tip whose
+    # barrier alone is kept when the tips cannot all fit ("" when the rule is not in force).
+    tips_px: dict[str, tuple[float, float]] = field(default_factory=dict)
+    tips_fresh: dict[str, bool] = field(default_factory=dict)
+    vp_fresh: bool = False
+    tip_slack: float = 0.0
+    tip_priority: str = ""

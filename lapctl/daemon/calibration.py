@@ -101,8 +101,10 @@ class ExcitationController:
     def on_target(self, target: Any) -> None:
         self.ctrl.on_target(target)
 
-    def on_instruments(self, tips: dict[str, tuple[float, float, float]]) -> None:
-        self.ctrl.on_instruments(tips)
+    def on_instruments(
+        self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
+    ) -> None:
+        self.ctrl.on_instruments(tips, stamp_ns)
 
     def step(self, q: Array, now_ns: int, qd_meas: Array | None = None) -> CycleOutput:
         """The real controller's estimate and status, the excitation as the command."""

@@ -95,7 +95,9 @@ class ControllerLike(Protocol):
 
     def on_target(self, target: Any) -> None: ...
 
-    def on_instruments(self, tips: dict[str, tuple[float, float, float]]) -> None: ...
+    def on_instruments(
+        self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
+    ) -> None: ...
 
     def step(self, q: np.ndarray, now_ns: int, qd_meas: np.ndarray | None = None) -> CycleOutput: ...
 
@@ -192,7 +194,7 @@ class Daemon:
                    lambda env, now: ctl.on_keypoints(env.body, now)),
             _Input("in/joint_state", self.mb_joint_state, 1, None),
             _Input("in/instruments", self.mb_instruments, 1,
-                   lambda env, now: ctl.on_instruments(env.body.tips)),
+                   lambda env, now: ctl.on_instruments(env.body.tips, env.stamp_ns)),
             _Input("in/target", self.mb_target, 1, lambda env, now: ctl.on_target(env.body)),
             _Input("in/deadman", self.mb_deadman, 1, None),
         ]

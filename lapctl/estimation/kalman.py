@@ -86,19 +86,29 @@ class ImagePointFilter:
         while self._applied and self._applied[0][0] < horizon:
             self._applied.popleft()
 
-    def update(self, z: Array, capture_s: float, meas_var: float | None = None) -> None:
+    def update(
+        self,
+        z: Array,
+        capture_s: float,
+        meas_var: float | None = None,
+        camera_compensated: bool = False,
+    ) -> None:
         """Fuse a measurement ``z`` (2,) captured at ``capture_s`` (at or before the filter time).
 
         ``z = s(t_now) - sum(camera displacements since capture) - (t_now - capture) s_dot``.
+        ``camera_compensated``: ``z`` is already seen through the current camera pose (a
+        kinematic tip projected with ``T_camera_in_base(q_now)``), so only the instrument's own
+        motion since capture is rolled back.
         """
         if not self.initialized:
             self.initialize(z, self.t_s if self.t_s > capture_s else capture_s)
             return
         lag = max(self.t_s - capture_s, 0.0)
         disp = np.zeros(2)
-        for t, d in self._applied:
-            if t > capture_s:
-                disp += d
+        if not camera_compensated:
+            for t, d in self._applied:
+                if t > capture_s:
+                    disp += d
         H = self._H
         if lag > 0.0:
             H = H.copy()

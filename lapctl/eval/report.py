@@ -45,6 +45,28 @@ def markdown_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def tips_table(summary: dict[str, Any]) -> str | None:
+    """Two or more instruments: each tip's FoVSR, the true midpoint's, every tip at once, and
+    the camera motion, per strategy (None for one instrument)."""
+    keys: list[str] = []
+    for stats in summary["strategies"].values():
+        keys += [k for k in stats if k.startswith("fovsr_") and k not in keys]
+    if not keys:
+        return None
+    tips = sorted(k for k in keys if k not in ("fovsr_midpoint", "fovsr_all_tips"))
+    cols = [("fovsr_midpoint", "midpoint FoVSR [%]")] + [
+        (k, f"{k[len('fovsr_'):]} FoVSR [%]") for k in tips
+    ] + [("fovsr_all_tips", "all tips in view [%]")]
+    heads = ["strategy"] + [h for _, h in cols] + ["camera path [m]", "MAC"]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for name, stats in summary["strategies"].items():
+        cells = [name] + [_cell(stats.get(k), "{:.2f}", 100.0) for k, _ in cols]
+        cells += [_cell(stats.get("path_length_m"), "{:.3f}", 1.0),
+                  _cell(stats.get("mac"), "{:.4f}", 1.0)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def results_markdown(summary: dict[str, Any], scenario_description: str = "") -> str:
     """``results.md``: title, what was run, and the table."""
     out = [
@@ -60,6 +82,10 @@ def results_markdown(summary: dict[str, Any], scenario_description: str = "") ->
         markdown_table(summary),
         "",
     ]
+    tt = tips_table(summary)
+    if tt is not None:
+        out += ["Every instrument tip on its own (true positions) and the true midpoint of the tips:",
+                "", tt, ""]
     return "\n".join(out)
 
 
@@ -127,6 +153,9 @@ def write_plots(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | N
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
 
+    if len(traces[0].tips_px) > 1:
+        files.append(_tip_paths(plt, traces, cfg, out_dir, res.scenario, seed))
+
     fig, ax = plt.subplots(figsize=(7, 3.6))
     for tr in traces:
         ax.plot(tr.t_s, m.mac_series(tr.qd_rad_s, inertia, tr.dt_s), lw=1.2, label=tr.strategy)
@@ -175,3 +204,41 @@ def _shade_active(ax: Any, t: np.ndarray, active: np.ndarray) -> None:
 
 
 __all__ = ["markdown_table", "results_json", "results_markdown", "write_plots"]
+
+
+def _tip_paths(
+    plt: Any, traces: list[Any], cfg: LapctlConfig, out_dir: Path, scenario: str, seed: int
+) -> Path:
+    """``tip_paths.png``: every tip's true image path and the midpoint's, per strategy."""
+    c = np.asarray(cfg.fov_center_px)
+    r = cfg.fov.radius_px
+    ns = len(traces)
+    cols = min(ns, 4)
+    rows = math.ceil(ns / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.9 * rows), squeeze=False)
+    th = np.linspace(0, 2 * np.pi, 200)
+    for ax, tr in zip(axes.flat, traces, strict=False):
+        ax.plot(c[0] + r * np.cos(th), c[1] + r * np.sin(th), "r-", lw=1.2, label="FoV r")
+        parts = []
+        for tool, sp in tr.tips_px.items():
+            ax.plot(sp[:, 0], sp[:, 1], "-", lw=0.7, label=tool)
+            parts.append(f"{tool} {100 * m.fovsr(sp, c, r):.1f}%")
+        mid = np.mean(np.stack(list(tr.tips_px.values())), axis=0)
+        ax.plot(mid[:, 0], mid[:, 1], "k-", lw=0.8, label="midpoint")
+        parts.append(f"mid {100 * m.fovsr(mid, c, r):.1f}%")
+        ax.set_title(f"{tr.strategy}\n{', '.join(parts)}", fontsize=8)
+        ax.set_xlim(0, cfg.camera.width_px)
+        ax.set_ylim(cfg.camera.height_px, 0)
+        ax.set_aspect("equal")
+        ax.set_xlabel("u [px]")
+        ax.set_ylabel("v [px]")
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[ns:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"{scenario}: true image paths of the tips (seed {seed}, disturbed)", fontsize=10)
+    fig.tight_layout()
+    path = out_dir / "tip_paths.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -36,6 +36,9 @@ _STATUS_CODES = {s: i for i, s in enumerate(CycleStatus)}
 #: the upper bound of what residual learning can give (``SimPlant.oracle_residual``).
 EVAL_VARIANTS = {"oracle": "visionsafe"}
 ALL_STRATEGIES = (*STRATEGIES, *EVAL_VARIANTS)
+#: The baseline the evaluation can run beside the strategies: the camera held still
+#: (``--strategies ...,no_controller``; not part of ``all``).
+NO_CONTROLLER = "no_controller"
 # Wall-clock solve budget in lockstep runs [s]: large, so a run does not depend on machine load.
 LOCKSTEP_SOLVE_BUDGET_S = 1.0
 
@@ -125,9 +128,11 @@ def run_closed_loop(
     """
     plant = SimPlant(cfg, scenario, seed, nominal=nominal)
     oracle = plant.oracle_residual if strategy in EVAL_VARIANTS else None
+    baseline = strategy == NO_CONTROLLER
     ctrl = Controller(
-        lockstep_config(cfg), EVAL_VARIANTS.get(strategy, strategy),
-        gp_offline=load_gp_offline(cfg), residual_oracle=oracle,
+        # The baseline steps a cheap preset for the estimate only; its commands are not applied.
+        lockstep_config(cfg), "visionsafe" if baseline else EVAL_VARIANTS.get(strategy, strategy),
+        gp_offline=None if baseline else load_gp_offline(cfg), residual_oracle=oracle,
     )
     dt = 1.0 / cfg.loop.rate_hz
     K = int(np.ceil(plant.duration_s / dt - 1e-9))
@@ -158,9 +163,11 @@ def run_closed_loop(
         rcm_error_m=np.zeros(K),
         rcm_model_error_m=np.full(K, np.nan),
     )
-    with_gp = ctrl.preset.gp and oracle is None
+    with_gp = ctrl.preset.gp and oracle is None and not baseline
     last_target: tuple[str, str] | None = None
     last_kp = None
+    kin = scenario.kinematics
+    kin_every = max(1, round(cfg.loop.rate_hz / kin.rate_hz)) if kin.enabled else 0
     for k in range(K):
         obs = plant.observe()
         now_ns = round(k * dt * 1e9)
@@ -169,7 +176,11 @@ def run_closed_loop(
             last_target = (obs.target.id, obs.target.phase)
         if obs.keypoints is not None:
             ctrl.on_keypoints(obs.keypoints, now_ns)
+        if kin_every and k % kin_every == 0:
+            ctrl.on_instruments(plant.kinematic_tips(obs.t_s), now_ns)
         out = ctrl.step(obs.q_rad, now_ns, qd_meas=obs.qd_rad_s if feed_qd else None)
+        if baseline:
+            out = CycleOutput(qd=np.zeros(n), status=CycleStatus.INACTIVE, s_px=out.s_px)
         qd = np.asarray(out.qd, dtype=float)
         ctrl.note_applied(qd, now_ns)
         if observer is not None:
@@ -246,6 +257,15 @@ def run_metrics(
         if np.any(disturbed.solve_us > 0)
         else 0.0,
     }
+    # Two or more instruments: each tip's FoVSR and the true midpoint's (issue 13).
+    if len(disturbed.tips_px) > 1:
+        for tool, tp in disturbed.tips_px.items():
+            out[f"fovsr_{tool}"] = m.fovsr(tp, c, r)
+        mid = np.mean(np.stack(list(disturbed.tips_px.values())), axis=0)
+        out["fovsr_midpoint"] = m.fovsr(mid, c, r)
+        out["fovsr_all_tips"] = float(
+            np.mean(np.all([m.inside_fov(tp, c, r) for tp in disturbed.tips_px.values()], axis=0))
+        )
     # Cumulative MAC at the end of each target's segment (the paper's L0 -> L1 table: "L1").
     series = m.mac_series(disturbed.qd_rad_s, inertia, disturbed.dt_s)
     for tid in dict.fromkeys(t for t in disturbed.target if t):
@@ -306,10 +326,11 @@ def parse_strategies(text: str | Sequence[str]) -> list[str]:
     items = [t.strip() for t in (text.split(",") if isinstance(text, str) else text) if t.strip()]
     if items == ["all"]:
         return list(ALL_STRATEGIES)
-    bad = [s for s in items if s not in ALL_STRATEGIES]
+    bad = [s for s in items if s not in ALL_STRATEGIES and s != NO_CONTROLLER]
     if bad or not items:
         raise ConfigError(
-            f"unknown strategy {bad or items}; known: all, {', '.join(ALL_STRATEGIES)}"
+            f"unknown strategy {bad or items}; known: all, {', '.join(ALL_STRATEGIES)}, "
+            f"{NO_CONTROLLER}"
         )
     return items
 
@@ -358,6 +379,7 @@ def evaluate(
 __all__ = [
     "ALL_STRATEGIES",
     "EVAL_VARIANTS",
+    "NO_CONTROLLER",
     "EvalResult",
     "Job",
     "Trace",

@@ -39,7 +39,7 @@ Array = NDArray[np.float64]
 
 GRAVITY_IN_BASE_M_S2 = np.array([0.0, 0.0, -9.81])
 # Fixed stream numbers: adding a stream must not renumber the others.
-STREAMS = {"dh": 0, "process": 1, "image": 2, "dropout": 3, "instrument": 4, "hand_eye": 5}
+STREAMS = {"dh": 0, "process": 1, "image": 2, "dropout": 3, "instrument": 4, "hand_eye": 5, "kinematics": 6}
 _EPS_S = 1e-9
 
 
@@ -152,6 +152,7 @@ class SimPlant:
         self._rng_process = stream_rng(self.seed, "process")
         self._rng_image = stream_rng(self.seed, "image")
         self._rng_dropout = stream_rng(self.seed, "dropout")
+        self._rng_kin = stream_rng(self.seed, "kinematics")
         rng_inst = stream_rng(self.seed, "instrument")
 
         self.t_s: float = 0.0
@@ -251,6 +252,22 @@ class SimPlant:
     def tip_in_base(self, tool: str, t_s: float) -> Array:
         """True base-frame position of a tool tip at ``t_s`` [m]."""
         return self._scene_to_base(self._paths[tool].position(t_s), self._path_frame[tool])
+
+    def kinematic_tips(self, t_s: float) -> dict[str, tuple[float, float, float]]:
+        """What ``in/instruments`` reports at ``t_s`` (scenario ``kinematics``): every tip at
+        ``t_s - latency_s`` in ``base`` as the controller's model knows it (the same registration
+        as the targets), plus white noise ``std_m`` [m]. Empty when the spec is off."""
+        k = self.scenario.kinematics
+        if not k.enabled:
+            return {}
+        t_meas = max(t_s - k.latency_s, 0.0)
+        A = self._T_true_to_nominal
+        out = {}
+        for tool in self.tool_ids:
+            p = A[:3, :3] @ self.tip_in_base(tool, t_meas) + A[:3, 3]
+            p = p + self._rng_kin.normal(0.0, 1.0, 3) * k.std_m
+            out[tool] = (float(p[0]), float(p[1]), float(p[2]))
+        return out
 
     def current_target(self, t_s: float) -> tuple[str | None, str]:
         """``(target id, phase)`` at ``t_s``."""

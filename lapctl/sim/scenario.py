@@ -291,6 +291,17 @@ class TrocarSpec(Strict):
     insertion_m: PositiveFloat = 0.10
 
 
+class KinematicsSpec(Strict):
+    """``in/instruments``: the instrument arms report their tips in ``base`` (as the controller's
+    model knows it) at ``rate_hz``, measured ``latency_s`` before the report, with white position
+    noise ``std_m`` per axis [m]. Off by default (a vision-only setup)."""
+
+    enabled: bool = False
+    rate_hz: PositiveFloat = 100.0
+    latency_s: NonNegFloat = 0.0
+    std_m: NonNegFloat = 0.0
+
+
 class SensorSpec(Strict):
     """The camera as a keypoint source; ``frame_rate_hz`` unset = the config's camera rate."""
 
@@ -324,6 +335,7 @@ class Scenario(Strict):
     disturbances: Disturbances = Disturbances()
     trocar: TrocarSpec = TrocarSpec()
     sensor: SensorSpec = SensorSpec()
+    kinematics: KinematicsSpec = KinematicsSpec()
     # Directory of the scenario file (set by the loader; relative paths are resolved against it).
     source_dir: Path | None = None
 
@@ -457,12 +469,18 @@ def _resolve_paths(scn: Scenario) -> Scenario:
 def load_scenario_config(scn: Scenario, override: str | Path | None = None) -> LapctlConfig:
     """The lapctl config a scenario runs with: ``override`` if given, else ``scn.config``.
 
-    The estimator's tracked mode and tip follow the scenario (the scenario says what is tracked).
+    The estimator's tracked mode and tip follow the scenario (the scenario says what is tracked),
+    and so do the instruments' kinematic latency and noise when the scenario has kinematics.
     """
     cfg = load_config(override if override is not None else scn.config)
-    est = cfg.estimator.model_copy(
-        update={"tracked": scn.tracked.mode, "tip_id": scn.tracked.tip_id}
-    )
+    upd: dict[str, object] = {"tracked": scn.tracked.mode, "tip_id": scn.tracked.tip_id}
+    if scn.tracked.mode == "virtual":
+        upd["tools"] = scn.tracked_tools
+    if scn.kinematics.enabled:
+        # The deployment's config states its kinematics' latency and noise; here the scenario does.
+        upd["instruments_latency_s"] = scn.kinematics.latency_s
+        upd["instruments_std_m"] = max(scn.kinematics.std_m, 1e-4)
+    est = cfg.estimator.model_copy(update=upd)
     return cfg.model_copy(update={"estimator": est})
 
 
@@ -491,6 +509,7 @@ __all__ = [
     "ImageNoise",
     "Instrument",
     "Jitter",
+    "KinematicsSpec",
     "Latency",
     "Payload",
     "ProcessNoise",

@@ -2,7 +2,7 @@
 
 from lapctl.vpc.build import build_qp
 from lapctl.vpc.presets import PRESETS, Preset, get_preset
-from lapctl.vpc.problem import QP, VpcInputs, VpcParams
+from lapctl.vpc.problem import QP, TipInputs, VpcInputs, VpcParams
 from lapctl.vpc.solvers import (
     DaqpWorkspace,
     PiqpWorkspace,
@@ -18,6 +18,7 @@ __all__ = [
     "PiqpWorkspace",
     "Preset",
     "QpsolversWorkspace",
+    "TipInputs",
     "VpcInputs",
     "VpcParams",
     "Workspace",

@@ -47,6 +47,10 @@ def structure(p: VpcParams) -> Structure:
         c[:nu] = ce
         P[nu : nu + Np, nu : nu + Np] = Ps
         c[nu : nu + Np] = cs
+        if p.n_tips:
+            Pt, ct = slack_cost(p.n_tips, p.tip_rho1, p.tip_rho2)
+            P[nu + Np : nu + Np + p.n_tips, nu + Np : nu + Np + p.n_tips] = Pt
+            c[nu + Np : nu + Np + p.n_tips] = ct
         if p.rcm is not None:  # the RCM rows' own slack, the last variable
             P[-1, -1] = 2.0 * p.rcm.rho2
             c[-1] = p.rcm.rho1
@@ -89,7 +93,8 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
 
     Cost: tracking (EQ11) + effort + slack. Rows: joint limits over the horizon, acceleration
     limits, and per preset the CBF (EQ114 / EQcbc_sigma) and state chance rows (EQcc_state);
-    with ``p.rcm`` the software-RCM rows (:mod:`lapctl.vpc.rcm`) and their slack.
+    with ``p.n_tips`` one barrier row set per instrument tip (:func:`cons.tip_cbf_rows`); with
+    ``p.rcm`` the software-RCM rows (:mod:`lapctl.vpc.rcm`) and their slack.
     With ``scale`` the cost is normalized to unit input curvature and every row to unit norm
     (raw P entries are around 1e-2, which costs interior-point and ADMM solvers accuracy).
     """
@@ -119,6 +124,8 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
         blocks.append(("cbf", fn(p, x, S0, Gamma, rho)))
     if p.preset.chance:
         blocks.append(("chance", cons.chance_rows(p, x, S0, Gamma)))
+    if p.preset.cbf and p.n_tips:
+        blocks.append(("tips", cons.tip_cbf_rows(p, x, st.C)))
     if p.rcm is not None:
         blocks.append(("rcm", rcm_rows(p, x, st.C)))
     m_fixed = m_joint + m_acc

@@ -49,21 +49,64 @@ def cbf_rows_linearized(p: VpcParams, x: VpcInputs, S0: Array, Gamma: Array, rho
     ``s_bar_i`` for i >= 1 (h_0 is exact: s_0 is known). Written as ``a^T x <= b``.
     """
     Np, nu = p.Np, p.nu
+    A_u, b = _cbf_linearized_core(p, x.s0, x.s_bar, S0, Gamma, rho)
+    A = np.zeros((Np, p.nx))
+    A[:, :nu] = A_u
+    A[np.arange(Np), nu + np.arange(Np)] = -1.0
+    return A, np.full(Np, -INF), b
+
+
+def _cbf_linearized_core(
+    p: VpcParams, s0: Array, s_bar: Array, S0: Array, Gamma: Array, rho: Array
+) -> tuple[Array, Array]:
+    """Input part ``A_u`` (Np, nu) and bound ``b`` (Np,) of the linearized discrete CBF of one
+    point: ``A_u U <= b + eps`` (see :func:`cbf_rows_linearized`)."""
+    Np, nu = p.Np, p.nu
     k = 1.0 - p.alpha
-    sb = x.s_bar  # (Np + 1, 2)
+    sb = s_bar  # (Np + 1, 2)
     G3 = Gamma.reshape(Np, 2, nu)
     # g_i(s) = 2 sb_i . s - |sb_i|^2 ; its input part for i = 1..Np:
     lin = 2.0 * np.einsum("ij,ijk->ik", sb[1:], G3)  # (Np, nu)
     const = 2.0 * np.einsum("ij,ij->i", sb[1:], S0) - np.einsum("ij,ij->i", sb[1:], sb[1:])
-    A = np.zeros((Np, p.nx))
-    A[:, :nu] = lin
-    A[1:, :nu] -= k * lin[:-1]
-    A[np.arange(Np), nu + np.arange(Np)] = -1.0
+    A_u = lin.copy()
+    A_u[1:] -= k * lin[:-1]
     g_prev = np.empty(Np)
-    g_prev[0] = float(x.s0 @ x.s0)
+    g_prev[0] = float(s0 @ s0)
     g_prev[1:] = const[:-1]
     b = rho[1:] ** 2 - k * rho[:-1] ** 2 - const + k * g_prev
-    return A, np.full(Np, -INF), b
+    return A_u, b
+
+
+def tip_cbf_rows(p: VpcParams, x: VpcInputs, C: Array) -> Rows:
+    """Per-tip FoV barriers: for every tip slot, the linearized CBF (EQ114 / EQcbc_sigma with the
+    tip's own ``rho_i = r - beta sigma_i``) on the tip's predicted image point,
+    ``h_{i+1}(s_{i+1}) - (1 - alpha) h_i(s_i) >= -eps_tip``, i = 0..Np-1.
+
+    Each slot has ONE slack of its own, ``x[nu + Np + slot]`` (weighted by ``tip_rho1``,
+    ``tip_rho2``). ``C`` is the move-blocking count matrix. Rows of an inactive slot (no track,
+    or given up by the priority rule) keep their place with an infinite bound: ``p.n_tips Np``
+    rows every cycle.
+    """
+    from lapctl.vpc.prediction import input_map, predict_free
+
+    Np, nu = p.Np, p.nu
+    m = p.n_tips * Np
+    A = np.zeros((m, p.nx))
+    b = np.full(m, INF)
+    for slot, tip in enumerate(x.tips[: p.n_tips]):
+        rows = slice(slot * Np, (slot + 1) * Np)
+        A[rows, nu + Np + slot] = -1.0
+        if not tip.active:
+            continue
+        mu = x.mu if p.preset.gp else np.zeros_like(x.mu)
+        S0 = predict_free(tip.s0, tip.drift, mu, p.dt_s)
+        Gamma = input_map(C, tip.J, p.dt_s)
+        rho = shrunk_radius(p, tip.sigma) if p.preset.gp else np.full(Np + 1, p.r_fov)
+        rho = np.maximum(rho - p.tip_margin, p.rho_min_fraction * p.r_fov)
+        A_u, b_t = _cbf_linearized_core(p, tip.s0, tip.s_bar, S0, Gamma, rho)
+        A[rows, :nu] = A_u
+        b[rows] = b_t
+    return A, np.full(m, -INF), b
 
 
 def polygon_normals(sides: int) -> Array:
@@ -136,7 +179,7 @@ def input_bounds(p: VpcParams) -> tuple[Array, Array]:
     if p.preset.chance:
         r_u = np.maximum(r_u - p.kappa_u * p.sigma_u_rad_s, 0.1 * r_u)
     ub_u = np.tile(r_u, p.Nc)
-    n_slack = p.nx - p.nu  # Np FoV slacks, then the RCM slack when present
+    n_slack = p.nx - p.nu  # Np FoV slacks, the tip slacks, then the RCM slack when present
     lb = np.concatenate([-ub_u, np.zeros(n_slack)])
     ub = np.concatenate([ub_u, np.full(n_slack, INF)])
     return lb, ub

@@ -70,6 +70,12 @@ class VpcParams:
     polygon_facets_per_step: int = 3
     rho_min_fraction: float = 0.5  # r - beta sigma never shrinks below this fraction of r
     rcm: RcmParams | None = None   # software RCM rows and their slack (the last variable)
+    # Per-tip FoV barriers (two instruments): tip slots, each with one slack of its own
+    # at x[nu + Np + slot], weighted tip_rho1 sum + tip_rho2 square.
+    n_tips: int = 0
+    tip_rho1: float = 1.0e3
+    tip_rho2: float = 1.0e4
+    tip_margin: float = 0.0     # tip barrier radius r - margin [f-units]
 
     @property
     def nu(self) -> int:
@@ -78,9 +84,27 @@ class VpcParams:
 
     @property
     def nx(self) -> int:
-        """Number of decision variables ``n * Nc + Np`` (inputs then slacks), plus the RCM
-        slack when ``rcm`` is set (the last variable)."""
-        return self.n * self.Nc + self.Np + (1 if self.rcm is not None else 0)
+        """Number of decision variables ``n * Nc + Np + n_tips`` (inputs, FoV slacks, tip
+        slacks), plus the RCM slack when ``rcm`` is set (the last variable)."""
+        return self.n * self.Nc + self.Np + self.n_tips + (1 if self.rcm is not None else 0)
+
+
+
+@dataclass(frozen=True)
+class TipInputs:
+    """One tip slot of the per-tip barrier (working units, like :class:`VpcInputs`).
+
+    ``s0`` (2,), ``J`` (2, n) the tip's own image Jacobian, ``drift`` (2,), ``s_bar``
+    (Np + 1, 2) its linearization trajectory, ``sigma`` (Np + 1,) its image std along the
+    horizon (its filter covariance propagated, EQcov); ``active`` False keeps the rows inert.
+    """
+
+    s0: Array
+    J: Array
+    drift: Array
+    s_bar: Array
+    sigma: Array
+    active: bool = True
 
 
 @dataclass(frozen=True)
@@ -105,6 +129,7 @@ class VpcInputs:
     target: Array | None = None
     J_target: Array | None = None
     rcm: RcmLinearization | None = None
+    tips: tuple[TipInputs, ...] = ()
 
 
 @dataclass

@@ -44,6 +44,9 @@ from lapctl.wire.messages import (
 
 Msg = dict[str, Any]
 _R = RejectReason
+#: Why a keypoint was dropped from a frame that was otherwise kept.
+DROP_OUTSIDE_IMAGE = "outside_image"
+DROP_DEPTH_RANGE = "depth_range"
 _PHASES = ("transit", "work")
 
 
@@ -177,13 +180,20 @@ def _envelope(msg: Msg) -> tuple[int, int]:
 
 
 def parse_keypoints(msg: Msg, limits: WireLimits) -> Envelope[KeypointFrame]:
-    """``in/keypoints``: ``frame_stamp_ns`` and ``points: [{id, u, v, depth_m|nil, conf}]`` [px]."""
+    """``in/keypoints``: ``frame_stamp_ns`` and ``points: [{id, u, v, depth_m|nil, conf}]`` [px].
+
+    Judged point by point: a well-formed point outside the image (plus ``image_margin_px``) or
+    outside the depth range is dropped and named in ``KeypointFrame.dropped``; the others are
+    kept. A malformed point (missing field, wrong type, non-finite, bad id or confidence) still
+    refuses the whole message: the sender is broken, not the scene.
+    """
     frame_stamp_ns = _uint(msg, "frame_stamp_ns", INT63_MAX)
     raw_points = _list(_get(msg, "points"), "points", MAX_POINTS)
     u_hi = limits.width_px + limits.image_margin_px
     v_hi = limits.height_px + limits.image_margin_px
     lo = -limits.image_margin_px
     points = []
+    dropped: list[tuple[str, str]] = []
     seen: set[str] = set()
     for i, rp in enumerate(raw_points):
         where = f"points[{i}]."
@@ -192,16 +202,23 @@ def parse_keypoints(msg: Msg, limits: WireLimits) -> Envelope[KeypointFrame]:
         if pid in seen:
             raise _fail(_R.RANGE, f"keypoint id {pid!r} appears twice")
         seen.add(pid)
-        u = _ranged(_get(p, "u", where), where + "u", lo, u_hi)
-        v = _ranged(_get(p, "v", where), where + "v", lo, v_hi)
+        u = _number(_get(p, "u", where), where + "u")
+        v = _number(_get(p, "v", where), where + "v")
         conf = _ranged(_get(p, "conf", where), where + "conf", 0.0, 1.0)
         d = p.get("depth_m")
-        depth = None
-        if d is not None:
-            depth = _ranged(d, where + "depth_m", limits.min_depth_m, limits.max_depth_m)
+        depth = None if d is None else _number(d, where + "depth_m")
+        if not (lo <= u <= u_hi and lo <= v <= v_hi):
+            dropped.append((pid, DROP_OUTSIDE_IMAGE))
+            continue
+        if depth is not None and not limits.min_depth_m <= depth <= limits.max_depth_m:
+            dropped.append((pid, DROP_DEPTH_RANGE))
+            continue
         points.append(Keypoint(id=pid, u_px=u, v_px=v, depth_m=depth, conf=conf))
     seq, stamp = _envelope(msg)
-    return Envelope(seq, stamp, KeypointFrame(frame_stamp_ns=frame_stamp_ns, points=tuple(points)))
+    return Envelope(
+        seq, stamp,
+        KeypointFrame(frame_stamp_ns=frame_stamp_ns, points=tuple(points), dropped=tuple(dropped)),
+    )
 
 
 def parse_joint_state(msg: Msg, limits: WireLimits) -> Envelope[JointState]:

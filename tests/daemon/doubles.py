@@ -50,7 +50,9 @@ class ScriptedController:
     def on_target(self, target: Any) -> None:
         self.targets.append(target)
 
-    def on_instruments(self, tips: dict[str, tuple[float, float, float]]) -> None:
+    def on_instruments(
+        self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
+    ) -> None:
         self.tips.append(tips)
 
     def step(self, q: np.ndarray, now_ns: int, qd_meas: np.ndarray | None = None) -> CycleOutput:

@@ -150,3 +150,47 @@ def test_software_rcm_holds_the_port_that_free_motion_levers(exit_scenario: Scen
     assert tol_mm < held["rcm_model_error_max_mm"] <= tol_mm + 0.2
     assert held["rcm_error_max_mm"] <= 0.5
     assert held["rcm_error_rms_mm"] <= held["rcm_error_max_mm"]
+
+
+def two_tool_scenario(**extra: object) -> Scenario:
+    """tool1 still at -0.011 m (-144 px), tool2 sliding out to +0.046 m (+604 px, past the 420 px
+    FoV) at 80 mm depth: the midpoint stays inside the comfort disk."""
+    return make_scenario(
+        disturbances=ALL_ON,
+        duration_s=5.0,
+        instruments=[
+            {"kind": "scripted", "id": "tool1", "speed_m_s": 0.01,
+             "waypoints": [{"p_m": [-0.011, 0.0, 0.08]}]},
+            {"kind": "scripted", "id": "tool2", "speed_m_s": 0.012,
+             "waypoints": [{"p_m": [0.011, 0.0, 0.08], "dwell_s": 0.5},
+                           {"p_m": [0.046, 0.0, 0.08], "dwell_s": 2.0}]},
+        ],
+        tracked={"mode": "virtual", "tip_id": "tool1", "tools": ["tool1", "tool2"]},
+        **extra,
+    )
+
+
+@pytest.mark.parametrize("kinematics", [False, True])
+def test_two_tools_per_tip_metrics_and_the_fixed_camera_baseline(kinematics: bool) -> None:
+    extra = {"kinematics": {"enabled": True, "latency_s": 0.02, "std_m": 0.001}} if kinematics else {}
+    scn = two_tool_scenario(**extra)
+    cfg = load_scenario_config(scn)
+    assert cfg.estimator.tools == ["tool1", "tool2"] and cfg.estimator.tracked == "virtual"
+    assert cfg.estimator.instruments_latency_s == (0.02 if kinematics else 0.0)
+    base = run_metrics(cfg, run_closed_loop(cfg, scn, "no_controller", 0), None)
+    safe = run_metrics(cfg, run_closed_loop(cfg, scn, "visionsafe", 0), None)
+    assert base["path_length_m"] == 0.0 and base["mac"] == 0.0
+    # The still camera loses tool2 for about the last 2.3 s; the midpoint stays in view.
+    assert base["fovsr_midpoint"] == 1.0 and base["fovsr_tool1"] == 1.0
+    assert 0.4 < base["fovsr_tool2"] < 0.7
+    assert base["fovsr_all_tips"] == base["fovsr_tool2"]
+    # Every disturbance on: tool2 rides its barrier at r - 30 px while the estimate errs (13 px
+    # image noise, 40 ms latency, 10% DH error); measured 1.000 (0.966 with a 15 px margin).
+    assert safe["fovsr_tool1"] == 1.0 and safe["fovsr_midpoint"] == 1.0
+    assert safe["fovsr_tool2"] >= 0.99
+    assert safe["path_length_m"] > 0.005
+
+
+def test_no_controller_is_a_known_strategy_but_not_in_all() -> None:
+    assert "no_controller" not in parse_strategies("all")
+    assert parse_strategies("no_controller,visionsafe") == ["no_controller", "visionsafe"]

@@ -26,7 +26,9 @@ from typing import Any, Literal, Protocol
 
 import msgpack
 
+from lapctl.controller.types import Keypoint, KeypointFrame
 from lapctl.wire import Keys
+from lapctl.wire.encode import encode_keypoints
 from lapctl.wire.limits import INT63_MAX
 
 MS = 1_000_000
@@ -263,8 +265,8 @@ def nan_inf(rig: Rig) -> Injected:
 
 def out_of_range(rig: Rig) -> Injected:
     items = [
-        ("keypoints", _pack(_kp_body(u=1.0e9))),
-        ("keypoints", _pack(_kp_body(depth=5.0))),
+        ("keypoints", _pack({**_kp_body(), "frame_stamp_ns": 2**63})),
+        ("keypoints", _pack(_kp_body(pid="t" * 65))),
         ("keypoints", _pack(_kp_body(conf=2.0))),
         ("keypoints", _pack({"v": 1, "seq": -1, "stamp_ns": time.time_ns(), **_kp_body()},
                             envelope=False)),
@@ -274,6 +276,26 @@ def out_of_range(rig: Rig) -> Injected:
         ("joint_state", _pack(_js_body(qd=[1.0e6, 0.0, 0.0, 0.0, 0.0, 0.0]))),
     ]
     return _send(rig, items)
+
+
+def points_outside(rig: Rig) -> Injected:
+    """Frames judged point by point (issue 13): in three of the robot node's own frames (its seq),
+    tool1 far outside the image or the depth range beside a valid tool2; the bad point is dropped
+    and counted, the frame kept."""
+
+    def action(node: Any, now_ns: int) -> None:
+        for bad in ((1.0e9, 512.0, None), (640.0, -1.0e6, None), (640.0, 512.0, 5.0)):
+            t = time.time_ns()
+            fr = KeypointFrame(t - 5 * MS, (Keypoint("tool1", *bad, 1.0),
+                                            Keypoint("tool2", 640.0, 512.0, None, 1.0)))
+            seq = node.kp_seq
+            node.kp_seq += 1
+            node.pub_kp.put(encode_keypoints(fr, seq=seq, stamp_ns=t))
+            time.sleep(GAP_S)
+
+    t = _stream_action(rig, action)
+    t.expect_min = 3
+    return t
 
 
 def huge_arrays(rig: Rig) -> Injected:
@@ -553,8 +575,10 @@ FAULTS: list[Fault] = [
           "drop", f"{_IN}.rejected.missing", missing_fields),
     Fault("nan_inf", "NaN and +-Inf in u, v, depth, conf, p, q, qd", "drop",
           f"{_IN}.rejected.non_finite", nan_inf),
-    Fault("out_of_range", "u = 1e9 px, depth 5 m, conf 2, seq -1, q 100 rad, qd 1e6 rad/s",
-          "drop", f"{_IN}.rejected.range", out_of_range),
+    Fault("out_of_range", "frame stamp 2^63, a 65-character id, conf 2, seq -1, q 100 rad, "
+          "qd 1e6 rad/s", "drop", f"{_IN}.rejected.range", out_of_range),
+    Fault("point_outside", "one point of a frame at u = 1e9 px, v = -1e6 px or depth 5 m, the "
+          "other valid", "drop", "counters.controller.points_dropped", points_outside),
     Fault("huge_arrays", "65 points, a 1000-entry array, a 10 kB id, a 2^32-entry array header "
           "(counted); 2 MB, 1.8 MB and 0.9 MB messages (dropped by the transport)", "drop", f"{_IN}.rejected.too_large", huge_arrays),
     Fault("wrong_joint_count", "q with 5, 7 or 0 entries, qd with 12, a 2-coordinate tip, a 3-entry uv", "drop",

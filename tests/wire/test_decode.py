@@ -199,12 +199,9 @@ def kp(**over: Any) -> dict[str, Any]:
 @pytest.mark.parametrize(
     ("points", "reason"),
     [
-        ([kp(u=-1.0)], R.RANGE),
-        ([kp(v=5000.0)], R.RANGE),
         ([kp(u=math.nan)], R.NON_FINITE),
         ([kp(conf=1.5)], R.RANGE),
         ([kp(conf=-0.1)], R.RANGE),
-        ([kp(depth_m=0.0)], R.RANGE),
         ([kp(depth_m=math.inf)], R.NON_FINITE),
         ([kp(id="")], R.RANGE),
         ([kp(id="x" * 65)], R.RANGE),
@@ -218,6 +215,15 @@ def kp(**over: Any) -> dict[str, Any]:
 def test_keypoints_refused(limits: WireLimits, points: list[Any], reason: RejectReason) -> None:
     payload = raw(frame_stamp_ns=STAMP, points=points)
     assert reason_of(decode_keypoints, payload, limits) is reason
+
+
+def test_keypoints_partial_frame(limits: WireLimits) -> None:
+    """A point outside the image or the depth range is dropped and named; the others are kept."""
+    pts = [kp(id="a", u=-1.0), kp(id="b", u=700.0, v=400.0), kp(id="c", v=5000.0),
+           kp(id="d", depth_m=0.0), kp(id="e", depth_m=None, u=10.0)]
+    env = decode_keypoints(raw(frame_stamp_ns=STAMP, points=pts), limits)
+    assert [(k.id, k.u_px, k.v_px) for k in env.body.points] == [("b", 700.0, 400.0), ("e", 10.0, 500.0)]
+    assert env.body.dropped == (("a", "outside_image"), ("c", "outside_image"), ("d", "depth_range"))
 
 
 def test_keypoints_frame_fields(limits: WireLimits) -> None:
