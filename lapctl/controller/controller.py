@@ -535,7 +535,7 @@ class Controller:
         if slack_used:
             self.counters["slack_used"] += 1
         if p.n_tips:
-            tip_slack = float(np.max(xs[p.nu + p.Np :], initial=0.0))
+            tip_slack = float(np.max(xs[p.nu + p.Np : p.nu + p.Np + p.n_tips], initial=0.0))
             common["tip_slack"] = tip_slack
             if tip_slack > 1e-6:
                 self.counters["tip_slack_used"] += 1
