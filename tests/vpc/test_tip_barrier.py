@@ -92,7 +92,7 @@ def test_inactive_slots_are_inert_and_keep_their_place() -> None:
     assert np.all(np.isfinite(b[p.Np :]))
     qp = build_qp(p, with_tips(x, (off, t)))
     assert qp.rows["tips"].stop - qp.rows["tips"].start == 2 * p.Np
-    assert qp.A.shape[1] == p.nx == p.nu + p.Np + 2
+    assert qp.A.shape[1] == p.nx == p.nu + p.Np + 2 + (1 if p.rcm is not None else 0)  # RCM slack last
 
 
 @pytest.mark.parametrize("strategy", ["visionsafe", "visionsafe_enhanced"])
