@@ -403,6 +403,10 @@ class Controller:
                 for st in tips if st is not None
             }
             common["tips_fresh"] = {st.id: st.fresh for st in tips if st is not None}
+            common["tips_sigma_px"] = {
+                st.id: float(self.f * np.sqrt(max(float(np.linalg.eigvalsh(st.cov)[-1]), 0.0)))
+                for st in tips if st is not None
+            }
             common["vp_fresh"] = vp_fresh
         else:
             coast_limit = self.cfg.watchdog.keypoint_timeout_s
@@ -549,11 +553,12 @@ class Controller:
         common["s_horizon_px"] = (float(plan[-1, 0]), float(plan[-1, 1]))
         common["plan_px"] = plan
         common["plan_sigma_px"] = self.f * sigma
+        barrier = _rows_active(qp, xs, "cbf") or _rows_active(qp, xs, "tips")
         stage["total"] = (time.perf_counter_ns() - t0) / 1e3
         return CycleOutput(
             qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,
             rcm_slack_mm=rcm_slack_mm,
-            solve_us=solve_us, active=True, stage_us=stage, cbf_active=_rows_active(qp, xs, "cbf"),
+            solve_us=solve_us, active=True, stage_us=stage, cbf_active=barrier,
             **common,  # type: ignore[arg-type]
         )
 

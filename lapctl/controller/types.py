@@ -95,6 +95,8 @@ class CycleOutput:
     # barrier alone is kept when the tips cannot all fit ("" when the rule is not in force).
     tips_px: dict[str, tuple[float, float]] = field(default_factory=dict)
     tips_fresh: dict[str, bool] = field(default_factory=dict)
+    # Each tip estimate's position standard deviation [px] (its filter's covariance, largest axis).
+    tips_sigma_px: dict[str, float] = field(default_factory=dict)
     vp_fresh: bool = False
     tip_slack: float = 0.0
     tip_priority: str = ""

@@ -68,6 +68,11 @@ PLOTS_SCHEMA: dict[str, Any] = {
         "cycle_us": _NUM,        # the cycle's compute time
         "period_error_us": _NUM,  # tick start minus its deadline
         "solve_us": _NUM,
+        "tip_slack": _NUM,       # the tips' FoV barrier slack (several instruments)
+        "tips": {"type": "integer"},        # tips with an estimate
+        "tips_fresh": {"type": "integer"},  # of which measured within estimator.fresh_s
+        "vp_fresh": {"type": "integer"},    # 1 when the virtual point rests on fresh tips only
+        "tip_priority": {"type": "string"},  # the tip whose barrier alone is kept, else ""
     },
     "additionalProperties": True,
 }
@@ -84,11 +89,10 @@ _MAGENTA_T = fm.Color(r=1.0, g=0.2, b=0.9, a=0.25)
 _GREY = fm.Color(r=0.6, g=0.6, b=0.6, a=0.8)
 _CLEAR = fm.Color(r=0.0, g=0.0, b=0.0, a=0.0)
 _TEXT_BG = fm.Color(r=0.0, g=0.0, b=0.0, a=0.6)
-_PALETTE = (
-    fm.Color(r=1.0, g=0.85, b=0.1, a=1.0), fm.Color(r=0.55, g=1.0, b=0.35, a=1.0),
-    fm.Color(r=1.0, g=0.5, b=0.5, a=1.0), fm.Color(r=0.7, g=0.6, b=1.0, a=1.0),
-    fm.Color(r=0.4, g=0.9, b=1.0, a=1.0), fm.Color(r=1.0, g=0.7, b=0.3, a=1.0),
-)
+_RGB = ((1.0, 0.85, 0.1), (0.55, 1.0, 0.35), (1.0, 0.5, 0.5), (0.7, 0.6, 1.0), (0.4, 0.9, 1.0),
+        (1.0, 0.7, 0.3))
+_PALETTE = tuple(fm.Color(r=r, g=g, b=b, a=1.0) for r, g, b in _RGB)
+_PALETTE_FAINT = tuple(fm.Color(r=r, g=g, b=b, a=0.45) for r, g, b in _RGB)
 _LEVELS = {"debug": fm.LogLevel.Debug, "info": fm.LogLevel.Info,
            "warning": fm.LogLevel.Warning, "error": fm.LogLevel.Error}
 
@@ -169,6 +173,7 @@ class ViewScene:
         self.trail_ns = int(trail_s * 1e9)
         self.trail: deque[tuple[int, float, float]] = deque()
         self._png = grey_png(geom.width_px, geom.height_px)
+        self._colors: dict[str, int] = {}
 
     # ------------------------------------------------------------------ messages
 
@@ -201,8 +206,17 @@ class ViewScene:
             tr.popleft()
 
     def barrier_active(self, snap: ViewSnapshot) -> bool:
-        """A CBF row active at the solution, or its slack in use."""
-        return bool(snap.out.cbf_active or snap.out.slack_used)
+        """A CBF row (of the tracked point or of a tip) active at the solution, or a slack in
+        use."""
+        o = snap.out
+        return bool(o.cbf_active or o.slack_used or o.tip_slack > 1e-6)
+
+    def color_of(self, tip_id: str, faint: bool = False) -> fm.Color:
+        """One colour per instrument id, kept for the whole run (``faint``: translucent)."""
+        i = self._colors.get(tip_id)
+        if i is None:
+            i = self._colors[tip_id] = len(self._colors) % len(_RGB)
+        return _PALETTE_FAINT[i] if faint else _PALETTE[i]
 
     def annotations(self, snap: ViewSnapshot) -> fm.ImageAnnotations:
         """The image-plane scene (see the module docstring)."""
@@ -224,10 +238,10 @@ class ViewScene:
         r_meas = g.kappa_s * g.measurement_std_px
         frame = snap.keypoints
         if frame is not None:
-            for i, k in enumerate(frame.points):
+            for k in frame.points:
                 if not (math.isfinite(k.u_px) and math.isfinite(k.v_px)):
                     continue
-                col = _PALETTE[i % len(_PALETTE)] if k.conf >= g.min_confidence else _GREY
+                col = self.color_of(k.id) if k.conf >= g.min_confidence else _GREY
                 circles.append(fm.CircleAnnotation(position=_pt(k.u_px, k.v_px),
                                                    diameter=max(2 * r_meas, 4.0), thickness=1.5,
                                                    fill_color=_CLEAR, outline_color=col))
@@ -239,6 +253,31 @@ class ViewScene:
                                                text_color=col, background_color=_TEXT_BG))
 
         time.sleep(0)  # the publisher thread: let the control loop take the GIL between parts
+        # Each tip's own estimate (several instruments, issue 13): a cross with its filter's
+        # kappa_s-sigma circle; solid when measured within estimator.fresh_s, faint when only
+        # predicted (occluded, or from the instrument arm's kinematics).
+        for tid, (tx, ty) in out.tips_px.items():
+            if not (math.isfinite(tx) and math.isfinite(ty)):
+                continue
+            fresh = out.tips_fresh.get(tid, False)
+            c = self.color_of(tid, faint=not fresh)
+            a = 9.0
+            points.append(fm.PointsAnnotation(
+                type=fm.PointsAnnotationType.LineList,
+                points=[_pt(tx - a, ty - a), _pt(tx + a, ty + a), _pt(tx - a, ty + a),
+                        _pt(tx + a, ty - a)], outline_color=c, thickness=2.0))
+            sd = out.tips_sigma_px.get(tid, 0.0)
+            if math.isfinite(sd) and sd > 0.0:
+                circles.append(fm.CircleAnnotation(position=_pt(tx, ty),
+                                                   diameter=max(2.0 * g.kappa_s * sd, 4.0),
+                                                   thickness=1.0, fill_color=_CLEAR,
+                                                   outline_color=c))
+            pri = "  priority" if out.tip_priority == tid else ""
+            texts.append(fm.TextAnnotation(
+                position=_pt(tx + 10, ty + 24),
+                text=f"{tid} est{'' if fresh else ' (predicted)'}{pri}", font_size=16.0,
+                text_color=c, background_color=_TEXT_BG))
+
         # The executed path (the estimate over the last trail_s, at most TRAIL_POINTS drawn).
         tr = self.trail
         if len(tr) >= 2:
@@ -317,6 +356,11 @@ class ViewScene:
             "cycle_us": _finite(snap.cycle_us),
             "period_error_us": _finite(snap.period_error_us),
             "solve_us": _finite(out.solve_us),
+            "tip_slack": _finite(out.tip_slack),
+            "tips": len(out.tips_px),
+            "tips_fresh": sum(1 for v in out.tips_fresh.values() if v),
+            "vp_fresh": int(out.vp_fresh),
+            "tip_priority": out.tip_priority,
         }
 
 

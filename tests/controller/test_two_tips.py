@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import pytest
 
 from lapctl.camera import EyeInHand
 from lapctl.config import LapctlConfig
@@ -232,3 +233,27 @@ def test_a_frame_with_one_bad_point_still_updates_the_other() -> None:
     # tool2 moved most of the way to its new measurement (Kalman gain), tool1 stayed put.
     assert out.tips_px["tool2"][0] > 730.0 and out.tips_px["tool2"][1] > 510.0
     assert abs(out.tips_px["tool1"][0] - 500.0) < 1.0
+
+
+def test_view_fields_tip_sigma_and_the_tip_barrier_marks_the_barrier_active() -> None:
+    """The live view's inputs: each tip's position std (its filter's largest axis) and
+    cbf_active when a tip's FoV barrier row binds while the virtual point sits in the comfort
+    disk (the case above: only the per-tip barrier acts)."""
+    tips = {
+        "tool1": lambda t: px_to_cam(-144.0),
+        "tool2": lambda t: px_to_cam(144.0 + 131.0 * min(t, 3.5)),
+    }
+    res = run(two_tip_cfg(tip_barriers=True), "visionsafe", tips, duration_s=4.0)
+    outs = res["out"]
+    assert isinstance(outs, list)
+    assert any(o.cbf_active for o in outs)
+    ctl = res["ctl"]
+    assert isinstance(ctl, Controller)
+    last = outs[-1]
+    assert set(last.tips_sigma_px) == set(last.tips_px) == {"tool1", "tool2"}
+    for st in ctl.tracker.states():
+        if st is not None:
+            expect = F_PX * float(np.sqrt(np.max(np.linalg.eigvalsh(st.cov))))
+            assert last.tips_sigma_px[st.id] == pytest.approx(expect, rel=1e-9)
+    single = run(two_tip_cfg(tip_barriers=False), "visionsafe", tips, duration_s=4.0)
+    assert not any(o.cbf_active for o in single["out"])  # type: ignore[attr-defined]

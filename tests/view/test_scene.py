@@ -181,3 +181,29 @@ def test_a_long_trail_is_drawn_decimated_ending_at_the_newest_point(cfg: LapctlC
     strip = next(p for p in ann.points if p.type == 3)
     assert len(scene.trail) == 300 and len(strip.points) <= TRAIL_POINTS
     assert strip.points[-1].x == 1099.0 and strip.points[0].x <= 802.0
+
+
+def test_every_tip_estimate_is_drawn_fresh_or_predicted_with_its_sigma(cfg: LapctlConfig) -> None:
+    g = ViewGeometry.from_config(cfg)
+    scene = ViewScene(g)
+    cls = annotations_cls()
+    out = output(cfg, tips_px={"tool1": (850.0, 450.0), "tool2": (1200.0, 700.0)},
+                 tips_fresh={"tool1": True, "tool2": False},
+                 tips_sigma_px={"tool1": 2.0, "tool2": 9.0}, tip_priority="tool1",
+                 tip_slack=0.01)
+    msgs = dict(scene.messages(snapshot(cfg, 1, out, three_tools())))  # type: ignore[arg-type]
+    ann = cls.FromString(msgs[TOPIC_ANNOTATIONS])  # type: ignore[attr-defined]
+    crosses = [p for p in ann.points if p.type == 4]  # LINE_LIST
+    centres = sorted((round(sum(q.x for q in p.points) / 4), round(sum(q.y for q in p.points) / 4))
+                     for p in crosses)
+    assert centres == [(850, 450), (1200, 700)]
+    by_pos = {(c.position.x, c.position.y): c for c in ann.circles}
+    assert by_pos[(1200.0, 700.0)].diameter == pytest.approx(2 * g.kappa_s * 9.0)
+    assert by_pos[(1200.0, 700.0)].outline_color.a < 0.5 < by_pos[(850.0, 450.0)].outline_color.a
+    labels = [t.text for t in ann.texts]
+    assert "tool1 est  priority" in labels and "tool2 est (predicted)" in labels
+    # The measured tool1 and its estimate share a colour.
+    kp = next(c for c in ann.circles if (c.position.x, c.position.y) == (900.0, 500.0))
+    assert kp.outline_color.r == by_pos[(850.0, 450.0)].outline_color.r
+    d = json.loads(msgs[TOPIC_PLOTS])
+    assert (d["tips"], d["tips_fresh"], d["tip_priority"], d["barrier_active"]) == (2, 1, "tool1", 1)
