@@ -16,7 +16,6 @@ from ``out/joint_velocity`` (:meth:`SimRunner.poll_commands`).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from typing import Any
@@ -26,10 +25,10 @@ import zenoh
 
 from hw_adapters.base import Adapter, Array
 from lapctl.config.models import LapctlConfig, PositiveFloat, Strict
-from lapctl.controller.types import KeypointFrame
-from lapctl.daemon.clock import FixedRateClock
 from lapctl.exceptions import AdapterError, LapctlError
 from lapctl.net.session import open_session
+from lapctl.spine.clock import FixedRateClock
+from lapctl.spine.report import fov_margin_px, inside_fov
 from lapctl.wire.decode import decode_joint_velocity
 from lapctl.wire.encode import (
     Sequencer,
@@ -40,6 +39,7 @@ from lapctl.wire.encode import (
 )
 from lapctl.wire.keys import keys, root_for
 from lapctl.wire.limits import WireLimits
+from lapctl.wire.messages import KeypointFrame
 
 _log = logging.getLogger("lapctl.sim")
 
@@ -260,9 +260,9 @@ class SimRunner:
         if s is None:
             inside, ratio = False, 2.0
         else:
-            d = math.hypot(s[0] - self._c_px[0], s[1] - self._c_px[1])
-            ratio = d / self._r_px
-            inside = ratio <= 1.0
+            margin = fov_margin_px(s, self._c_px, self._r_px)
+            ratio = 1.0 - margin / self._r_px
+            inside = inside_fov(margin)
         if inside:
             self.inside += 1
         self.avss_sum += max(0.0, ratio - 1.0)

@@ -1,12 +1,14 @@
 """Closed-loop cycle timings per preset and solver, and the solvers' agreement on the same QPs.
 
-Every (preset, solver) pair runs its own closed loop (:class:`~lapctl.bench.scene.CircleScene`,
-simulated time, cycles back to back). The loops advance round-robin in chunks, so load from other
+Every (preset, solver) pair runs its own closed loop: the shared tick over a
+:class:`~lapctl.bench.scene.CircleScene` (:class:`~lapctl.bench.scene.SceneLoop`, simulated time,
+cycles back to back). The loops advance round-robin in chunks, so load from other
 processes on the shared machine spreads over all pairs alike. Per cycle the controller's own
-``stage_us`` (estimate, gp, build, solve, total) is kept, plus the safety filter, the publish
-(encode + ``put`` on a Zenoh publisher when one is given) and ``gp_update`` (the GP's
-``add_sample`` inside the estimate stage, on frame cycles). Timings are kept for active cycles
-(status OK: the QP was built and solved); the share of active cycles is reported.
+``stage_us`` (estimate, gp, build, solve, total) is kept, plus the tick's ``controller`` stage
+(``cycle``), the safety filter, the adapter write (``publish``: encode + ``put`` on a Zenoh
+publisher when one is given), the whole tick with its inputs (``tick``) and ``gp_update`` (the
+GP's ``add_sample`` inside the estimate stage, on frame cycles). Timings are kept for active
+cycles (status OK and let through by the supervisor); the share of active cycles is reported.
 """
 
 from __future__ import annotations
@@ -20,15 +22,13 @@ import numpy as np
 import qpsolvers
 from numpy.typing import NDArray
 
-from lapctl.bench.scene import CircleScene
+from lapctl.bench.scene import CircleScene, SceneLoop
 from lapctl.bench.stats import summary_us
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.controller.types import CycleStatus
-from lapctl.safety.filter import SafetyFilter
 from lapctl.vpc.problem import QP
 from lapctl.vpc.solvers import Workspace, make_workspace
-from lapctl.wire.encode import encode_joint_velocity
+from lapctl.wire.messages import CycleStatus
 
 Array = NDArray[np.float64]
 
@@ -64,18 +64,10 @@ class _RecordingWorkspace(Workspace):
 def gp_offline_set(cfg: LapctlConfig, seed: int = 1, n_frames: int = 60) -> tuple[Array, Array]:
     """Residual samples (Z, Y) from a short visionsafe_enhanced run of the scene (the paper's
     offline set: ``gp.offline_max`` samples); the benchmark then runs at N = offline + window."""
-    scene = CircleScene(cfg, seed=seed)
     ctl = Controller(cfg, "visionsafe_enhanced")
-    dt_ns = round(1e9 / cfg.loop.rate_hz)
-    k = 0
-    while ctl.gp.n_window < ctl.gp.window and k < 100 * n_frames:
-        now = k * dt_ns
-        for fr in scene.frames_due(now):
-            ctl.on_keypoints(fr, now)
-        out = ctl.step(scene.q, now)
-        ctl.note_applied(out.qd, now)
-        scene.apply(out.qd, dt_ns * 1e-9)
-        k += 1
+    loop = SceneLoop(cfg, ctl, CircleScene(cfg, seed=seed))
+    while ctl.gp.n_window < ctl.gp.window and loop.k < 100 * n_frames:
+        loop.step()
     Z, Y = ctl.gp.data()
     # Two passes of the window make the offline set when it is larger than the window.
     while Z.shape[0] < cfg.gp.offline_max:
@@ -86,16 +78,13 @@ def gp_offline_set(cfg: LapctlConfig, seed: int = 1, n_frames: int = 60) -> tupl
 
 @dataclass
 class LoopRun:
-    """One (preset, solver) closed loop and its samples [us]."""
+    """One (preset, solver) closed loop (the shared tick over the scene) and its samples [us]."""
 
     preset: str
     solver: str
     ctl: Controller
-    scene: CircleScene
-    filt: SafetyFilter
-    publish: Publish | None
+    loop: SceneLoop
     recorder: _RecordingWorkspace | None
-    k: int = 0
     samples: dict[str, list[float]] = field(default_factory=dict)
     statuses: dict[str, int] = field(default_factory=dict)
     slack_used: int = 0
@@ -103,42 +92,27 @@ class LoopRun:
 
     def run(self, n_cycles: int) -> None:
         """Advance the loop by ``n_cycles`` (simulated 1 / loop.rate_hz each)."""
-        dt_ns = round(1e9 / self.ctl.cfg.loop.rate_hz)
-        dt_s = dt_ns * 1e-9
-        ctl, scene, filt, pub = self.ctl, self.scene, self.filt, self.publish
         S = self.samples
-        seq = 0
         for _ in range(n_cycles):
-            now = self.k * dt_ns
-            self.k += 1
-            for fr in scene.frames_due(now):
-                ctl.on_keypoints(fr, now)
             self.gp_update_ns.clear()
             t0 = time.perf_counter_ns()
-            out = ctl.step(scene.q, now)
+            res = self.loop.step()
             t1 = time.perf_counter_ns()
-            qd = filt.apply(out.qd, scene.q)
-            t2 = time.perf_counter_ns()
-            payload = encode_joint_velocity(qd, now + 50_000_000, seq=seq, stamp_ns=now)
-            if pub is not None:
-                pub(payload)
-            t3 = time.perf_counter_ns()
-            ctl.note_applied(qd, now)
-            t4 = time.perf_counter_ns()
-            seq += 1
-            scene.apply(qd, dt_s)
+            out = res.output
+            if out is None:
+                continue
             st = out.status.value
             self.statuses[st] = self.statuses.get(st, 0) + 1
-            if out.status is not CycleStatus.OK:
+            if out.status is not CycleStatus.OK or not res.allowed:
                 continue
             self.slack_used += int(out.slack_used)
             su = out.stage_us
             for name in ("estimate", "gp", "build", "solve"):
                 S.setdefault(name, []).append(su[name])
-            S.setdefault("cycle", []).append((t1 - t0) / 1e3)
-            S.setdefault("filter", []).append((t2 - t1) / 1e3)
-            S.setdefault("publish", []).append((t3 - t2) / 1e3)
-            S.setdefault("tick", []).append((t4 - t0) / 1e3)
+            S.setdefault("cycle", []).append(res.stage_us["controller"])
+            S.setdefault("filter", []).append(res.stage_us["filter"])
+            S.setdefault("publish", []).append(res.stage_us["adapter"])
+            S.setdefault("tick", []).append((t1 - t0) / 1e3)
             if self.gp_update_ns:
                 S.setdefault("gp_update", []).append(sum(self.gp_update_ns) / 1e3)
 
@@ -185,9 +159,7 @@ def make_run(
     if record:
         rec = _RecordingWorkspace(ctl.ws, keep_every=7, keep_max=150)
         ctl.ws = rec
-    run = LoopRun(preset, solver, ctl, CircleScene(c, seed=seed),
-                  SafetyFilter.for_config(c, 1.0 / c.loop.rate_hz, c.watchdog.command_valid_for_s),
-                  publish, rec)
+    run = LoopRun(preset, solver, ctl, SceneLoop(c, ctl, CircleScene(c, seed=seed), publish), rec)
     add = ctl.gp.add_sample
 
     def timed_add(z: Any, y: Any) -> bool:

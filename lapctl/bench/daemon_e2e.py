@@ -31,8 +31,8 @@ from lapctl.bench.loop import _receive, _session, free_port
 from lapctl.bench.scene import CircleScene
 from lapctl.bench.stats import summary_us
 from lapctl.config.load import load_config
-from lapctl.daemon.clock import FixedRateClock
 from lapctl.gp import input_names, save_offline_samples
+from lapctl.spine.clock import FixedRateClock
 from lapctl.wire.decode import parse_joint_velocity, unpack
 from lapctl.wire.encode import Sequencer, encode_joint_state, encode_keypoints
 from lapctl.wire.keys import keys, root_for

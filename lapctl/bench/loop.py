@@ -1,11 +1,11 @@
 """The loop figures: period error at 100 Hz, the highest sustained rate, e2e latency over Zenoh.
 
-An in-bench node runs the daemon's tick pieces: :class:`lapctl.daemon.clock.FixedRateClock`,
-keypoints through :class:`lapctl.daemon.mailbox.Mailbox` (the daemon's decoders,
-:mod:`lapctl.wire`), the controller step, :class:`lapctl.safety.filter.SafetyFilter`,
-``note_applied``, and ``out/joint_velocity`` encoded and put on a REAL_TIME / DROP publisher.
-It is not :class:`lapctl.daemon.node.Daemon` (no supervisor, adapter, status or ctl; the joint
-state is the node's own kinematic plant, not ``in/joint_state``): docs/performance.md says so.
+An in-bench node runs the daemon's tick (:class:`lapctl.spine.Tick`: the daemon's mailboxes and
+decoders, controller, supervisor, safety filter) on :class:`lapctl.spine.clock.FixedRateClock`,
+with ``out/joint_velocity`` encoded and put on a REAL_TIME / DROP publisher by the node's arm.
+It is not :class:`lapctl.daemon.node.Daemon` (no status, ctl or liveliness; the joint state is
+the node's own kinematic plant, offered as ``in/joint_state`` in process): docs/performance.md
+says so.
 
 Overrun: a tick whose work ends after the next deadline (the next ``wait`` finds negative slack).
 A VM pause is a tick that starts more than ``pause_ms`` late: counted apart, not an overrun.
@@ -24,15 +24,14 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from lapctl.bench.scene import CircleScene
+from lapctl.bench.scene import CircleScene, SceneArm
 from lapctl.bench.stats import summary_us
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.daemon.clock import FixedRateClock
-from lapctl.daemon.mailbox import Mailbox
-from lapctl.safety.filter import SafetyFilter
-from lapctl.wire.decode import parse_joint_velocity, parse_keypoints, unpack
-from lapctl.wire.encode import encode_joint_velocity, encode_keypoints
+from lapctl.spine import Tick
+from lapctl.spine.clock import FixedRateClock
+from lapctl.wire.decode import parse_joint_velocity, unpack
+from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
 from lapctl.wire.keys import keys, root_for
 from lapctl.wire.limits import WireLimits
 
@@ -88,7 +87,10 @@ class TickRecord:
 
 
 class BenchNode:
-    """The daemon's tick on the bench: clock, keypoint mailbox, controller, filter, publish.
+    """The daemon's tick (:class:`lapctl.spine.Tick`) on the bench: clock, keypoints through the
+    tick's mailboxes, controller, supervisor, filter, and the command encoded and put on
+    ``out/joint_velocity`` by the node's arm (a kinematic plant: ``q += qd dt``, its joint state
+    offered each tick as ``in/joint_state``).
 
     ``keypoint_source`` None: keypoints come over Zenoh (``session`` must be given); else a
     callable ``now_ns -> frames`` (the scene, in process). ``trigger`` "clock" runs at
@@ -108,12 +110,9 @@ class BenchNode:
         self.k = keys(root_for(cfg.robot.name))
         self.period_s = 1.0 / cfg.loop.rate_hz
         self.clock = FixedRateClock(self.period_s)
-        self.filter = SafetyFilter.for_config(cfg, self.period_s, cfg.watchdog.command_valid_for_s)
         self.q = np.array(cfg.robot.q_home_rad, dtype=float)
         self.source = keypoint_source
         self.trigger = trigger
-        self.mb: Mailbox[Any] = Mailbox("keypoints", parse_keypoints, WireLimits.from_config(cfg),
-                          cfg.watchdog.keypoint_timeout_s, cfg.watchdog.future_stamp_tolerance_s)
         self.sub: Any = None
         self.pub: Any = None
         if session is not None:
@@ -122,6 +121,9 @@ class BenchNode:
             if keypoint_source is None:
                 self.sub = session.declare_subscriber(self.k.keypoints, handler)
             self.pub = command_publisher(session, self.k.joint_velocity)
+        self.arm = SceneArm(cfg.robot.n_joints, None if self.pub is None else self.pub.put)
+        self.arm._clock = time.time_ns
+        self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=time.time_ns)
         self.records: list[TickRecord] = []
         self.late_ns: list[int] = []
         self.period_error_ns: list[int] = []
@@ -129,9 +131,10 @@ class BenchNode:
         self.work_ns: list[int] = []
         self.active = 0
         self.ticks = 0
-        self._cmd_seq = 0
+        self._seq_js = 0
+        self._seq_kp = 0
+        self._qd = np.zeros(cfg.robot.n_joints)
         self._stop = threading.Event()
-        self._valid_ns = int(cfg.watchdog.command_valid_for_s * 1e9)
 
     def stop(self) -> None:
         """End :meth:`run` after the current tick."""
@@ -140,24 +143,26 @@ class BenchNode:
     def _tick(self, start_wall_ns: int, samples: list[Any]) -> None:
         t0 = time.perf_counter_ns()
         now = time.time_ns()
+        t = self.tick
+        t.offer("in/joint_state", encode_joint_state(self.q, self._qd, seq=self._seq_js,
+                                                     stamp_ns=now), now)
+        self._seq_js += 1
         consumed: list[int] = []
         for raw in samples:
-            env = self.mb.offer(raw, now)
+            env = t.offer("in/keypoints", raw, now)
             if env is not None:
-                self.ctl.on_keypoints(env.body, now)
                 consumed.append(env.seq)
         if self.source is not None:
             for fr in self.source(now):
-                self.ctl.on_keypoints(fr, now)
-        out = self.ctl.step(self.q, now)
-        qd = self.filter.apply(out.qd, self.q)
-        self.ctl.note_applied(qd, now)
-        seq = self._cmd_seq
-        self._cmd_seq += 1
-        if self.pub is not None:
-            self.pub.put(encode_joint_velocity(qd, now + self._valid_ns, seq=seq, stamp_ns=now))
-        self.q = self.q + qd * self.period_s
-        self.active += int(out.active)
+                t.offer("in/keypoints", encode_keypoints(fr, seq=self._seq_kp, stamp_ns=now), now)
+                self._seq_kp += 1
+        if self.ticks == 0:
+            t.request("enable", None, now)
+        seq = self.arm.seq
+        res = t.run(now, index=self.ticks)
+        self._qd = self.arm.running_at(res.send_ns)
+        self.q = self.q + self._qd * self.period_s
+        self.active += int(res.output is not None and res.output.active and res.allowed)
         self.ticks += 1
         for s in consumed:
             self.records.append(TickRecord(s, start_wall_ns, seq))
@@ -352,7 +357,7 @@ _SENTINEL = 2**40
 
 def scene_frame_now(scene: CircleScene, q: Any) -> Any:
     """One keypoint frame of the scene at the tip's current position, stamped now."""
-    from lapctl.controller.types import Keypoint, KeypointFrame
+    from lapctl.wire.messages import Keypoint, KeypointFrame
 
     now = time.time_ns()
     s_px, d = scene.eye.project_base_point(q, scene.tip_in_base_m(0.0))

@@ -11,13 +11,16 @@ camera rate, ``latency_s`` after capture, with Gaussian pixel noise.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
-from lapctl.controller.types import Keypoint, KeypointFrame
+from lapctl.spine import ControllerPort, Tick, TickResult
+from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
+from lapctl.wire.messages import Keypoint, KeypointFrame
 
 Array = NDArray[np.float64]
 
@@ -77,3 +80,90 @@ class CircleScene:
     def apply(self, qd_rad_s: Array, dt_s: float) -> None:
         """Move the nominal arm by ``qd_rad_s`` for ``dt_s``."""
         self.q = self.q + np.asarray(qd_rad_s, dtype=float) * dt_s
+
+
+class SceneArm:
+    """The scene's arm behind the tick (the hardware boundary of the bench): takes each command,
+    hands it to ``publish`` (encoded as ``out/joint_velocity``, as the zenoh adapter sends it)
+    and runs it until its validity."""
+
+    name = "scene"
+    lifecycle = "active"
+
+    def __init__(self, n: int, publish: Callable[[bytes], None] | None = None) -> None:
+        self.publish = publish
+        self.qd = np.zeros(n)
+        self.valid_until_ns = -1
+        self.seq = 0
+        self.last_stamp_ns = 0
+        self._clock: Callable[[], int] = lambda: 0
+
+    @property
+    def active(self) -> bool:
+        return True
+
+    def write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
+        self.qd = np.array(qd_rad_s, dtype=float)
+        self.valid_until_ns = int(valid_until_ns)
+        if self.publish is not None:
+            self.publish(encode_joint_velocity(self.qd, valid_until_ns, seq=self.seq,
+                                               stamp_ns=self._clock()))
+        self.seq += 1
+
+    def stop(self) -> None:
+        self.qd = np.zeros_like(self.qd)
+
+    def estop(self) -> None:
+        self.stop()
+
+    def activate(self) -> None:
+        return None
+
+    def deactivate(self) -> None:
+        self.stop()
+
+    def health(self) -> tuple[bool, str]:
+        return True, ""
+
+    def running_at(self, t_ns: int) -> Array:
+        """What the arm runs at ``t_ns``: the command while valid, else zero."""
+        return self.qd if t_ns <= self.valid_until_ns else np.zeros_like(self.qd)
+
+
+class SceneLoop:
+    """The shared tick (:class:`lapctl.spine.Tick`) closed over a :class:`CircleScene`, in sim
+    time: each :meth:`step` offers the joint state and the due frames as wire messages, runs the
+    tick (autonomy enabled at the first step) and moves the arm one period with what it runs."""
+
+    def __init__(self, cfg: LapctlConfig, controller: ControllerPort, scene: CircleScene,
+                 publish: Callable[[bytes], None] | None = None) -> None:
+        self.cfg = cfg
+        self.scene = scene
+        self.dt_ns = round(1e9 / cfg.loop.rate_hz)
+        self.arm = SceneArm(cfg.robot.n_joints, publish)
+        self.now_ns = 0
+        self.arm._clock = lambda: self.now_ns
+        self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=lambda: self.now_ns)
+        self.k = 0
+        self._seq_js = 0
+        self._seq_kp = 0
+        self._qd = np.zeros(cfg.robot.n_joints)
+
+    def step(self) -> TickResult:
+        """One tick at sim time ``k / rate_hz``, then the arm moves for one period."""
+        now = self.k * self.dt_ns
+        self.now_ns = now
+        t = self.tick
+        t.offer("in/joint_state", encode_joint_state(self.scene.q, self._qd, seq=self._seq_js,
+                                                     stamp_ns=now), now)
+        self._seq_js += 1
+        for fr in self.scene.frames_due(now):
+            t.offer("in/keypoints", encode_keypoints(fr, seq=self._seq_kp, stamp_ns=now), now)
+            self._seq_kp += 1
+        if self.k == 0:
+            t.request("enable", None, now)
+        res = t.run(now, index=self.k)
+        self._qd = self.arm.running_at(now)
+        self.scene.apply(self._qd, self.dt_ns * 1e-9)
+        self.k += 1
+        return res

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
-from lapctl.controller.types import CycleOutput, CycleStatus, KeypointFrame, Target
+from lapctl.controller.types import CycleOutput
 from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.tips import TipState, TipTracker
 from lapctl.estimation.virtual_point import virtual_point
@@ -27,6 +27,7 @@ from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
 from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, TipInputs, VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
+from lapctl.wire.messages import CycleStatus, KeypointFrame, Target
 
 Array = NDArray[np.float64]
 _ZERO_TOL = 1e-12
@@ -175,6 +176,9 @@ class Controller:
         self._rcm_rows = cfg.robot.rcm == "software"
         self.strategy = ""
         self.set_strategy(strategy or cfg.controller.strategy)
+        # Replaces the solve-time check (solve_us -> over budget?) when set: a replay gives the
+        # recorded verdicts, so a solve the daemon found too slow is too slow again.
+        self.budget_verdict: Callable[[float], bool] | None = None
         self.counters: dict[str, int] = {
             "frames": 0,
             "frames_stale": 0,
@@ -183,6 +187,7 @@ class Controller:
             "gp_samples": 0,
             "gp_rejected": 0,
             "solve_failed": 0,
+            "internal_errors": 0,
             "slack_used": 0,
             "frames_partial": 0,
             "points_dropped": 0,
@@ -332,9 +337,9 @@ class Controller:
             self._U = np.zeros(self.params.nu)  # never linearize about a bad solution
             self._mu_prev = np.zeros((self.params.Np, 2))
             self._u_commanded = np.zeros(self.n)
-            return CycleOutput(
-                qd=np.zeros(self.n), status=CycleStatus.SOLVE_FAILED, error=f"{type(e).__name__}: {e}"
-            )
+            self.counters["internal_errors"] += 1
+            return CycleOutput(qd=np.zeros(self.n), status=CycleStatus.INTERNAL_ERROR,
+                               error=f"{type(e).__name__}: {e}")
 
     def _step(self, q: Array, now_ns: int, t0: int, qd_meas: Array | None) -> CycleOutput:
         p = self.params
@@ -516,7 +521,9 @@ class Controller:
         stage = {"estimate": (t1 - t0) / 1e3, "gp": (t2 - t1) / 1e3,
                  "build": (t3 - t2) / 1e3, "solve": (t4 - t3) / 1e3}
         solve_us = float(sol.extras.get("solve_us", (t4 - t3) / 1e3))
-        too_slow = solve_us > self.cfg.controller.max_solve_time_s * 1e6
+        verdict = self.budget_verdict
+        too_slow = (solve_us > self.cfg.controller.max_solve_time_s * 1e6 if verdict is None
+                    else verdict(solve_us))
         if not sol.found or sol.x is None or too_slow or not np.all(np.isfinite(sol.x)):
             self.counters["solve_failed"] += 1
             self._U[:] = 0.0
@@ -554,6 +561,7 @@ class Controller:
         common["plan_px"] = plan
         common["plan_sigma_px"] = self.f * sigma
         barrier = _rows_active(qp, xs, "cbf") or _rows_active(qp, xs, "tips")
+        common["plan_qd_rad_s"] = self._U.reshape(-1, self.n).copy()
         stage["total"] = (time.perf_counter_ns() - t0) / 1e3
         return CycleOutput(
             qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,

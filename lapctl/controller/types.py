@@ -1,55 +1,16 @@
-"""Plain data passed between the inputs, the controller cycle and its consumers."""
+"""The controller cycle's result. The message types it consumes live in :mod:`lapctl.wire.messages`
+(the one home of message types); they are re-exported here for existing imports."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
+
 Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Keypoint:
-    """One detected image point [px]; ``depth_m`` None when the vision node gives no depth."""
-
-    id: str
-    u_px: float
-    v_px: float
-    depth_m: float | None = None
-    conf: float = 1.0
-
-
-@dataclass(frozen=True)
-class KeypointFrame:
-    """Keypoints of one camera frame, stamped at capture (sender clock, ns)."""
-
-    frame_stamp_ns: int
-    points: tuple[Keypoint, ...]
-    # Points the decoder dropped from this frame: (id, reason) (outside the image or depth range).
-    dropped: tuple[tuple[str, str], ...] = ()
-
-
-@dataclass(frozen=True)
-class Target:
-    """The current surgical target: in ``base`` [m] or directly in the image [px]."""
-
-    id: str
-    p_in_base_m: tuple[float, float, float] | None = None
-    s_px: tuple[float, float] | None = None
-    phase: str = "transit"
-
-
-class CycleStatus(StrEnum):
-    """Outcome of one controller cycle."""
-
-    OK = "ok"                    # a command was computed
-    INACTIVE = "inactive"        # tracked point inside the comfort disk: exactly zero velocity
-    VIEW_LOST = "view_lost"      # no tracked point estimate: zero velocity
-    SOLVE_FAILED = "solve_failed"  # QP failed or non-finite: zero velocity
-    NO_STATE = "no_state"        # no joint state yet
 
 
 @dataclass
@@ -74,6 +35,9 @@ class CycleOutput:
     plan_sigma_px: Array | None = None
     # A CBF row of the QP (EQ114 / EQcbc_sigma) is active at the solution (within 1e-6).
     cbf_active: bool = False
+    # The planned joint velocities (Nc, n) [rad/s] of an OK cycle (row 0 is ``qd`` before
+    # clipping); None otherwise.
+    plan_qd_rad_s: Array | None = None
     h_px2: float = float("nan")
     sigma_s_px: float = 0.0
     slack: float = 0.0
@@ -100,3 +64,6 @@ class CycleOutput:
     vp_fresh: bool = False
     tip_slack: float = 0.0
     tip_priority: str = ""
+
+
+__all__ = ["CycleOutput", "CycleStatus", "Keypoint", "KeypointFrame", "Target"]

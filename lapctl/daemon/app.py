@@ -80,12 +80,9 @@ def open_client(cfg: LapctlConfig, connect: list[str] | None) -> Any:
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[np.ndarray, np.ndarray] | None:
     """The GP offline samples named by ``gp.offline_samples_path`` (None when unset)."""
-    path = cfg.gp.offline_samples_path
-    if path is None:
-        return None
-    from lapctl.gp import input_names, read_offline_samples
+    from lapctl.gp import load_offline_for
 
-    return read_offline_samples(path, input_names(cfg.gp.features, cfg.robot.n_joints))
+    return load_offline_for(cfg)
 
 
 @contextmanager

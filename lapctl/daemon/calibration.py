@@ -23,7 +23,9 @@ from typing import Any
 import numpy as np
 
 from lapctl.config.models import LapctlConfig
-from lapctl.controller.types import CycleOutput, CycleStatus
+from lapctl.controller.types import CycleOutput
+from lapctl.spine.report import fov_margin_px
+from lapctl.wire.messages import CycleStatus
 
 Array = np.ndarray
 
@@ -117,8 +119,7 @@ class ExcitationController:
             self._t0_ns = now_ns
         t_s = (now_ns - self._t0_ns) * 1e-9
         if out.s_px is not None and self._fade_from_s is None:
-            margin = self.cfg.fov.radius_px - math.hypot(out.s_px[0] - self.c_px[0],
-                                                         out.s_px[1] - self.c_px[1])
+            margin = fov_margin_px(out.s_px, self.c_px, self.cfg.fov.radius_px)
             if margin < self.min_margin_px:
                 self._begin_fade(t_s, f"FoV margin {margin:.0f} px")
         if self._fade_from_s is None and (np.any(q < self.q_lo) or np.any(q > self.q_hi)):

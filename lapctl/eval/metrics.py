@@ -10,6 +10,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lapctl.spine.report import fov_margin_px as _margin
+from lapctl.spine.report import inside_fov as _inside
+
 Array = NDArray[np.float64]
 
 
@@ -27,9 +30,10 @@ def radial_distance(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> 
 
 
 def inside_fov(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> NDArray[np.bool_]:
-    """True where the point is inside the FoV disk (``|s - s_c| <= r``); a NaN point is outside."""
-    rho = radial_distance(s_px, center_px, radius_px)
-    return np.asarray(np.nan_to_num(rho, nan=np.inf) <= 1.0)
+    """True where the point is inside the FoV disk; a NaN point is outside (the one definition,
+    :func:`lapctl.spine.report.inside_fov`)."""
+    s = _points(s_px)
+    return np.asarray(_inside(np.asarray(_margin(s, center_px, radius_px))))
 
 
 def fovsr(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> float:

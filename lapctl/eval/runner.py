@@ -1,8 +1,10 @@
-"""Closed-loop evaluation: the controller and the simulated plant in lockstep, faster than real time.
+"""Closed-loop evaluation: the deployed tick and the simulated plant in lockstep, faster than real time.
 
 Per strategy and seed, two runs with the same instrument motion: the disturbed plant and its
-nominal (undisturbed) twin; the metrics compare them (docs/method.md section 8). One plant step per
-controller cycle (``1 / loop.rate_hz``); sim time is the controller's clock.
+nominal (undisturbed) twin; the metrics compare them (docs/method.md section 8). One plant step
+per tick (``1 / loop.rate_hz``); sim time is the tick's clock. The tick is the daemon's
+(:class:`lapctl.spine.Tick`): the wire decoders and mailboxes, the supervisor's rules, the safety
+filter and the command's validity all act as on the robot.
 """
 
 from __future__ import annotations
@@ -18,11 +20,20 @@ from numpy.typing import NDArray
 
 from lapctl.config.models import STRATEGIES, LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.controller.types import CycleOutput, CycleStatus, KeypointFrame
+from lapctl.controller.types import CycleOutput
 from lapctl.eval import metrics as m
 from lapctl.exceptions import ConfigError
+from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
+from lapctl.spine import Tick
+from lapctl.wire.encode import (
+    encode_instruments,
+    encode_joint_state,
+    encode_keypoints,
+    encode_target,
+)
+from lapctl.wire.messages import CycleStatus, KeypointFrame
 
 Array = NDArray[np.float64]
 
@@ -31,6 +42,7 @@ Observer = Callable[[int, int, CycleOutput, KeypointFrame | None, Array], None]
 ObserverRun = AbstractContextManager[Observer]
 
 _STATUS_CODES = {s: i for i, s in enumerate(CycleStatus)}
+_STATE_CODES = {s: i for i, s in enumerate(SupervisorState)}
 #: Evaluation-only variants: name -> the preset it runs. ``oracle``: VisionSafe whose prediction
 #: uses the TRUE plant's residual (exact DH, friction, lag, payload; noise and latency still on),
 #: the upper bound of what residual learning can give (``SimPlant.oracle_residual``).
@@ -60,9 +72,10 @@ class Trace:
 
     ``s_true_px`` (K, 2) the noise-free tracked point at the cycle's start, ``s_est_px`` the
     controller's estimate, ``s_pred_px`` its prediction of the next cycle's point [px];
-    ``qd_rad_s`` (K, n) the command applied over the cycle; ``camera_m`` (K, 3) the true camera
+    ``qd_rad_s`` (K, n) what the arm ran over the cycle (the command sent, while valid); ``camera_m`` (K, 3) the true camera
     origin in ``base``; ``h_px2``, ``sigma_s_px``, ``slack``, ``solve_us`` (K,); ``active`` (K,)
-    bool; ``status`` (K,) CycleStatus index; ``target`` (K,) the current target id ("" if none).
+    bool; ``status`` (K,) CycleStatus index (no_state when not stepped); ``state`` (K,) the
+    supervisor's state after the tick (SupervisorState index); ``target`` (K,) the current target id ("" if none).
     ``true_residual`` (K, 2): the plant's true model residual over the cycle
     (``SimPlant.last_true_residual``) [f-units/s]; ``gp_mean`` (K, 2), ``gp_var`` (K,): the GP's
     posterior at the cycle's estimate and applied command (NaN in presets without the GP).
@@ -84,6 +97,7 @@ class Trace:
     solve_us: Array
     active: NDArray[np.bool_]
     status: NDArray[np.int64]
+    state: NDArray[np.int64]
     tips_px: dict[str, Array] = field(default_factory=dict)
     target: list[str] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
@@ -99,13 +113,135 @@ class Trace:
 
 def load_gp_offline(cfg: LapctlConfig) -> tuple[Array, Array] | None:
     """The GP offline samples named by ``gp.offline_samples_path`` (None when unset)."""
-    if cfg.gp.offline_samples_path is None:
-        return None
-    from lapctl.gp import input_names, read_offline_samples
+    from lapctl.gp import load_offline_for
 
-    return read_offline_samples(
-        cfg.gp.offline_samples_path, input_names(cfg.gp.features, cfg.robot.n_joints)
-    )
+    return load_offline_for(cfg)
+
+
+class BaselineController:
+    """The ``no_controller`` baseline: the estimate of the wrapped controller, never a command
+    (INACTIVE, zero velocity): the camera stays where it is."""
+
+    def __init__(self, inner: Controller) -> None:
+        self.inner = inner
+        self.preset = inner.preset
+        self.counters = inner.counters
+
+    @property
+    def strategy(self) -> str:
+        return NO_CONTROLLER
+
+    def set_strategy(self, name: str) -> None:
+        return None
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def on_keypoints(self, frame: Any, now_ns: int) -> None:
+        self.inner.on_keypoints(frame, now_ns)
+
+    def on_target(self, target: Any) -> None:
+        self.inner.on_target(target)
+
+    def on_instruments(self, tips: dict[str, tuple[float, float, float]],
+                       stamp_ns: int | None = None) -> None:
+        self.inner.on_instruments(tips, stamp_ns)
+
+    def step(self, q: Array, now_ns: int, qd_meas: Array | None = None) -> CycleOutput:
+        out = self.inner.step(q, now_ns, qd_meas)
+        return CycleOutput(qd=np.zeros(self.inner.n), status=CycleStatus.INACTIVE,
+                           s_px=out.s_px)
+
+    def note_applied(self, qd: Array, now_ns: int) -> None:
+        self.inner.note_applied(qd, now_ns)
+
+    def gp_at(self, qd: Array) -> Any:
+        return None
+
+
+class LockstepRobot:
+    """The hardware boundary of a lockstep run: the simulated arm's command interface.
+
+    Honours a command until its ``valid_until_ns`` (sim time), as a robot side must: after that,
+    zero. Always active and healthy (the plant has no link to lose).
+    """
+
+    name = "lockstep"
+    lifecycle = "active"
+
+    def __init__(self, n: int) -> None:
+        self._zero = np.zeros(n)
+        self.qd = self._zero
+        self.valid_until_ns = -1
+        self.expired = 0
+
+    @property
+    def active(self) -> bool:
+        return True
+
+    def write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
+        self.qd = np.array(qd_rad_s, dtype=float)
+        self.valid_until_ns = int(valid_until_ns)
+
+    def stop(self) -> None:
+        self.qd = self._zero
+        self.valid_until_ns = -1
+
+    def estop(self) -> None:
+        self.stop()
+
+    def activate(self) -> None:
+        return None
+
+    def deactivate(self) -> None:
+        self.stop()
+
+    def health(self) -> tuple[bool, str]:
+        return True, ""
+
+    def command_at(self, t_ns: int) -> Array:
+        """What the arm runs at sim time ``t_ns`` [ns] (n,) [rad/s]."""
+        if t_ns > self.valid_until_ns:
+            if self.valid_until_ns >= 0:
+                self.expired += 1
+                self.valid_until_ns = -1
+            return self._zero
+        return self.qd
+
+
+class LockstepInputs:
+    """The plant's observation as the wire messages a robot driver and vision node send
+    (``in/joint_state`` every cycle, ``in/keypoints`` per delivered frame, ``in/target`` on
+    change; ``in/instruments`` from the instrument arms' kinematics when the scenario has them,
+    :meth:`instruments`), offered to the tick as the daemon's subscribers do."""
+
+    def __init__(self, tick: Tick) -> None:
+        self.tick = tick
+        self._seq = {ch: 0 for ch in ("js", "kp", "inst", "tgt")}
+        self._last_target: tuple[str, str] | None = None
+
+    def _next(self, ch: str) -> int:
+        self._seq[ch] += 1
+        return self._seq[ch]
+
+    def feed(self, obs: Any, now_ns: int) -> None:
+        """Offer one observation at sim time ``now_ns``."""
+        t = self.tick
+        t.offer("in/joint_state", encode_joint_state(obs.q_rad, obs.qd_rad_s,
+                                                     seq=self._next("js"), stamp_ns=now_ns), now_ns)
+        if obs.keypoints is not None:
+            t.offer("in/keypoints", encode_keypoints(obs.keypoints, seq=self._next("kp"),
+                                                     stamp_ns=now_ns), now_ns)
+        tgt = obs.target
+        if tgt is not None and (tgt.id, tgt.phase) != self._last_target:
+            t.offer("in/target", encode_target(tgt, seq=self._next("tgt"), stamp_ns=now_ns),
+                    now_ns)
+            self._last_target = (tgt.id, tgt.phase)
+
+    def instruments(self, tips: dict[str, tuple[float, float, float]], now_ns: int) -> None:
+        """Offer the instrument arms' tip positions in ``base`` [m] at ``now_ns``."""
+        self.tick.offer("in/instruments", encode_instruments(
+            tips, seq=self._next("inst"), stamp_ns=now_ns), now_ns)
 
 
 def run_closed_loop(
@@ -114,26 +250,34 @@ def run_closed_loop(
     strategy: str,
     seed: int,
     nominal: bool = False,
-    feed_qd: bool = True,
     observer: Observer | None = None,
 ) -> Trace:
-    """One closed-loop run of ``strategy`` on ``scenario`` (disturbed, or the nominal twin).
+    """One closed-loop run of ``strategy`` on ``scenario`` (disturbed, or the nominal twin),
+    through the deployed loop: :class:`lapctl.spine.Tick` (supervisor, safety filter, command
+    validity) with the plant behind :class:`LockstepRobot`.
 
-    Each cycle: observe the plant, feed a newly delivered frame (``on_keypoints``) and a changed
-    target (``on_target``), ``step`` with the reported joint positions (and velocities, unless
-    ``feed_qd`` is False), ``note_applied`` the command, then advance the plant by one loop
-    period with it. The controller runs under :func:`lockstep_config` (no wall-clock budget), so
-    a run is a function of the seed. ``observer`` (the live view of ``lapctl eval --view``) is
-    called after each cycle with ``(cycle, now_ns, out, latest keypoints, command)``.
+    Each cycle at sim time ``k / rate_hz``: the plant's observation goes in as wire messages
+    (:class:`LockstepInputs`), the tick runs (autonomy enabled at the first cycle, as
+    ``lapctl run`` on the sim does), and the plant advances one loop period with what the arm
+    runs (the command while valid, else zero). The controller runs under
+    :func:`lockstep_config` (no wall-clock budget), so a run is a function of the seed.
+    ``observer`` (the live view of ``lapctl eval --view``) is called after each stepped cycle
+    with ``(cycle, now_ns, out, latest keypoints, command)``.
     """
     plant = SimPlant(cfg, scenario, seed, nominal=nominal)
     oracle = plant.oracle_residual if strategy in EVAL_VARIANTS else None
     baseline = strategy == NO_CONTROLLER
-    ctrl = Controller(
+    ccfg = lockstep_config(cfg)
+    inner = Controller(
         # The baseline steps a cheap preset for the estimate only; its commands are not applied.
-        lockstep_config(cfg), "visionsafe" if baseline else EVAL_VARIANTS.get(strategy, strategy),
+        ccfg, "visionsafe" if baseline else EVAL_VARIANTS.get(strategy, strategy),
         gp_offline=None if baseline else load_gp_offline(cfg), residual_oracle=oracle,
     )
+    ctrl: Any = BaselineController(inner) if baseline else inner
+    robot = LockstepRobot(plant.n)
+    clock_ns = [0]
+    tick = Tick(ccfg, controller=ctrl, adapter=robot, clock=lambda: clock_ns[0])
+    feed = LockstepInputs(tick)
     dt = 1.0 / cfg.loop.rate_hz
     K = int(np.ceil(plant.duration_s / dt - 1e-9))
     n = plant.n
@@ -154,7 +298,8 @@ def run_closed_loop(
         slack=np.zeros(K),
         solve_us=np.zeros(K),
         active=np.zeros(K, dtype=bool),
-        status=np.zeros(K, dtype=np.int64),
+        status=np.full(K, _STATUS_CODES[CycleStatus.NO_STATE], dtype=np.int64),
+        state=np.zeros(K, dtype=np.int64),
         tips_px={tool: nan2.copy() for tool in plant.tool_ids},
         true_residual=nan2.copy(),
         gp_mean=nan2.copy(),
@@ -164,54 +309,57 @@ def run_closed_loop(
         rcm_model_error_m=np.full(K, np.nan),
     )
     with_gp = ctrl.preset.gp and oracle is None and not baseline
-    last_target: tuple[str, str] | None = None
     last_kp = None
     kin = scenario.kinematics
     kin_every = max(1, round(cfg.loop.rate_hz / kin.rate_hz)) if kin.enabled else 0
     for k in range(K):
         obs = plant.observe()
         now_ns = round(k * dt * 1e9)
-        if obs.target is not None and (obs.target.id, obs.target.phase) != last_target:
-            ctrl.on_target(obs.target)
-            last_target = (obs.target.id, obs.target.phase)
-        if obs.keypoints is not None:
-            ctrl.on_keypoints(obs.keypoints, now_ns)
+        clock_ns[0] = now_ns
+        feed.feed(obs, now_ns)
         if kin_every and k % kin_every == 0:
-            ctrl.on_instruments(plant.kinematic_tips(obs.t_s), now_ns)
-        out = ctrl.step(obs.q_rad, now_ns, qd_meas=obs.qd_rad_s if feed_qd else None)
-        if baseline:
-            out = CycleOutput(qd=np.zeros(n), status=CycleStatus.INACTIVE, s_px=out.s_px)
-        qd = np.asarray(out.qd, dtype=float)
-        ctrl.note_applied(qd, now_ns)
-        if observer is not None:
-            last_kp = obs.keypoints if obs.keypoints is not None else last_kp
-            observer(k, now_ns, out, last_kp, qd)
+            feed.instruments(plant.kinematic_tips(obs.t_s), now_ns)
+        if k == 0:
+            tick.request("enable", None, now_ns)
+        res = tick.run(now_ns, index=k)
+        out = res.output
+        qd = robot.command_at(now_ns)
         if obs.true_s_px is not None:
             tr.s_true_px[k] = obs.true_s_px
         for tool, s in obs.true_tips_px.items():
             tr.tips_px[tool][k] = s
-        if out.s_px is not None:
-            tr.s_est_px[k] = out.s_px
-        if out.s_next_px is not None:
-            tr.s_pred_px[k] = out.s_next_px
-        if out.s_horizon_px is not None:
-            tr.s_horizon_px[k] = out.s_horizon_px
+        if out is not None:
+            if observer is not None:
+                last_kp = obs.keypoints if obs.keypoints is not None else last_kp
+                observer(k, now_ns, out, last_kp, qd)
+            if out.s_px is not None:
+                tr.s_est_px[k] = out.s_px
+            if out.s_next_px is not None:
+                tr.s_pred_px[k] = out.s_next_px
+            if out.s_horizon_px is not None:
+                tr.s_horizon_px[k] = out.s_horizon_px
+            tr.h_px2[k] = out.h_px2
+            tr.sigma_s_px[k] = out.sigma_s_px
+            tr.slack[k] = out.slack
+            tr.solve_us[k] = out.solve_us
+            tr.active[k] = out.active
+            tr.status[k] = _STATUS_CODES[out.status]
+            tr.rcm_model_error_m[k] = out.rcm_error_m
         tr.qd_rad_s[k] = qd
         tr.camera_m[k] = obs.camera_position_m
         tr.rcm_error_m[k] = obs.rcm_error_m
-        tr.rcm_model_error_m[k] = out.rcm_error_m
-        tr.h_px2[k] = out.h_px2
-        tr.sigma_s_px[k] = out.sigma_s_px
-        tr.slack[k] = out.slack
-        tr.solve_us[k] = out.solve_us
-        tr.active[k] = out.active
-        tr.status[k] = _STATUS_CODES[out.status]
+        tr.state[k] = _STATE_CODES[res.state]
         tr.target.append(obs.target.id if obs.target is not None else "")
         if with_gp and (g := ctrl.gp_at(qd)) is not None:
             tr.gp_mean[k], tr.gp_var[k] = g
         plant.step(qd, dt)
         tr.true_residual[k] = plant.last_true_residual
     tr.counters = dict(ctrl.counters)
+    sv = tick.supervisor
+    for name in ("holds", "faults", "estops", "transitions"):
+        tr.counters[f"supervisor_{name}"] = sv.counters[name]
+    tr.counters.update({f"filter_{k}": v for k, v in tick.filter.counters.items()})
+    tr.counters["commands_expired"] = robot.expired
     tr.counters["plant_frames"] = plant.frames_captured
     tr.counters["plant_detections_dropped"] = plant.detections_dropped
     return tr
@@ -250,6 +398,8 @@ def run_metrics(
         "solve_failed": float(
             np.sum(disturbed.status == _STATUS_CODES[CycleStatus.SOLVE_FAILED])
         ),
+        "hold_share": float(np.mean(disturbed.state == _STATE_CODES[SupervisorState.HOLD])),
+        "fault_share": float(np.mean(disturbed.state == _STATE_CODES[SupervisorState.FAULT])),
         "solve_over_budget": float(
             np.sum(disturbed.solve_us > cfg.controller.max_solve_time_s * 1e6)
         ),
@@ -380,8 +530,11 @@ __all__ = [
     "ALL_STRATEGIES",
     "EVAL_VARIANTS",
     "NO_CONTROLLER",
+    "BaselineController",
     "EvalResult",
     "Job",
+    "LockstepInputs",
+    "LockstepRobot",
     "Trace",
     "evaluate",
     "load_gp_offline",

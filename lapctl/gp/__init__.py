@@ -7,6 +7,7 @@ from lapctl.gp.residual import (
     OFFLINE_FORMAT_VERSION,
     ResidualGP,
     input_names,
+    load_offline_for,
     read_offline_samples,
     save_offline_samples,
 )
@@ -17,6 +18,7 @@ __all__ = [
     "ResidualGP",
     "input_names",
     "lambda_max_2x2",
+    "load_offline_for",
     "propagate_sigma",
     "propagate_sigma_s",
     "read_offline_samples",

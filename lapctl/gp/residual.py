@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import lapack
 
-from lapctl.config.models import GPConfig
+from lapctl.config.models import GPConfig, LapctlConfig
 from lapctl.exceptions import LapctlError
 from lapctl.gp.kernel import se_kernel_scaled
 
@@ -125,6 +125,15 @@ def save_offline_samples(
         os.replace(tmp, target)
     except OSError as e:
         raise LapctlError(f"cannot write GP offline samples to {target}: {e}") from e
+
+
+def load_offline_for(cfg: LapctlConfig) -> tuple[Array, Array] | None:
+    """The offline samples named by ``cfg.gp.offline_samples_path`` (None when unset), read for
+    ``cfg``'s GP input features; what the daemon, eval and replay seed their GP with."""
+    if cfg.gp.offline_samples_path is None:
+        return None
+    return read_offline_samples(cfg.gp.offline_samples_path,
+                                input_names(cfg.gp.features, cfg.robot.n_joints))
 
 
 def read_offline_samples(

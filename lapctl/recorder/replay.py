@@ -1,24 +1,22 @@
-"""Re-run the controller on a recording and find where its commands differ from the recorded ones.
+"""Re-run the shared tick on a recording and find where its commands differ from the recorded ones.
 
 A recording is cut into the daemon's ticks (:func:`ticks`). In one tick the daemon records, in
 this order: the inputs it received (``in/*``, stamped with the tick's ``now_ns``), ``ctl``
-requests and ``state`` transitions, the command sent (``out/joint_velocity``), then the
-``cycle`` message (``q`` and ``now_ns`` given to ``Controller.step``, its output ``qd_ctrl``,
-the supervisor state after the cycle). :class:`Replayer` feeds each tick's inputs through the
-daemon's own mailboxes and decoders (:class:`lapctl.daemon.mailbox.Mailbox`, the schema v1
-parsers) at the recorded times, so it accepts and refuses exactly what the daemon did; it applies
-the recorded strategy switches and controller resets, steps a fresh
-:class:`lapctl.controller.Controller` at the recorded ``q`` and ``now_ns``, passes the result
-through the same :class:`lapctl.safety.SafetyFilter` when the recorded state was ``active`` (the
-supervisor lets the command through only then) and compares:
+requests, ``state`` transitions, the command sent (``out/joint_velocity``), then the ``cycle``
+message (see :mod:`lapctl.spine.records`). :class:`Replayer` runs a fresh
+:class:`lapctl.spine.Tick` (the daemon's: mailboxes and decoders, requests, supervisor, safety
+filter) over them: each tick's inputs and requests are applied in file order at their recorded
+times, then ``Tick.run`` at the recorded ``now_ns`` with what the daemon read from outside and a
+replay cannot recompute: the command's instant ``send_ns``, ``late``, ``stalled``, the adapter's
+lifecycle and health, and the solve-time verdict (a solve the daemon found over budget is over
+budget again). Everything else is recomputed, the supervisor's state included, and compared:
 
 - ``controller``: the replayed ``step`` output against the recorded ``qd_ctrl``;
-- ``command``: the replayed command against the recorded ``out/joint_velocity``.
+- ``command``: the replayed command against the recorded ``out/joint_velocity``;
+- ``status`` and ``state``: the controller's status and the supervisor's state per tick.
 
-The controller is then told the recorded command (``note_applied``), so the replay stays
-anchored to what the arm really received and one difference does not snowball through the GP
-samples. Differences in ``status`` (ok, inactive, view_lost, solve_failed) are counted too: a
-solve over its time budget on a slower machine shows up there.
+A tick that ended in an exception (a zero command recorded without a ``cycle``) is replayed as
+such: zero through the tick's zero path, counted by the supervisor as a cycle error.
 """
 
 from __future__ import annotations
@@ -32,21 +30,11 @@ import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.daemon.mailbox import Mailbox
-from lapctl.safety.filter import SafetyFilter
-from lapctl.wire.decode import (
-    parse_deadman,
-    parse_instruments,
-    parse_joint_state,
-    parse_keypoints,
-    parse_target,
-)
-from lapctl.wire.limits import WireLimits
+from lapctl.spine import Tick as SpineTick
 
 from .schemas import CH_COMMAND, CH_CYCLE, CH_IN_PREFIX, CH_STATE
 
 Record = tuple[str, int, Any]
-_LATCHED = ("fault", "estop")
 
 
 @dataclass
@@ -63,6 +51,11 @@ class Tick:
     command: dict[str, Any] | None = None
     command_stamp_ns: int = 0
     cycle: dict[str, Any] | None = None
+
+    @property
+    def failed(self) -> bool:
+        """A tick that ended in an exception: a zero command from the zero path, no cycle."""
+        return self.cycle is None and self.command is not None and bool(self.command.get("zero"))
 
 
 def _cycle_index(msg: Any) -> int | None:
@@ -153,22 +146,27 @@ class ReplayReport:
 
     ticks: int = 0
     stepped: int = 0
-    not_stepped: int = 0          # ticks where the daemon did not step the controller
+    not_stepped: int = 0          # ticks where the controller was not stepped (no joint state)
     commands_without_cycle: int = 0
     cycles_without_command: int = 0
+    cycles_failed: int = 0        # ticks that ended in an exception (zero sent)
     inputs_fed: int = 0
     inputs_refused: int = 0       # refused by the mailboxes again (stale, out of order, ...)
     strategy_switches: int = 0
     controller_resets: int = 0
     status_mismatches: int = 0
     first_status_mismatch: dict[str, Any] | None = None
+    state_mismatches: int = 0
+    first_state_mismatch: dict[str, Any] | None = None
+    request_mismatches: int = 0   # requests answered otherwise than recorded
     first_stamp_ns: int | None = None
     controller: Divergence = field(default_factory=lambda: Divergence(1e-6))
     command: Divergence = field(default_factory=lambda: Divergence(1e-6))
 
     @property
     def diverged(self) -> bool:
-        return self.controller.over_tolerance > 0 or self.command.over_tolerance > 0
+        return (self.controller.over_tolerance > 0 or self.command.over_tolerance > 0
+                or self.state_mismatches > 0)
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -176,14 +174,55 @@ class ReplayReport:
         return d
 
 
-class Replayer:
-    """Re-runs ``cfg``'s controller on recorded ticks; see the module docstring.
+class ReplayAdapter:
+    """The robot as the recording saw it: lifecycle and health from each tick's ``cycle``
+    record (``adapter_active``, ``adapter_ok``, ``adapter_detail``); writes are kept."""
 
-    ``solve_budget_s`` replaces ``controller.max_solve_time_s`` (None keeps it): the budget
-    guards the live loop, and a replay on a busy or slower machine should not fail solves the
-    daemon finished in time. A solve that was over budget in the recording then shows as a
-    status difference (recorded solve_failed, replayed ok) with its command difference.
-    ``controller_factory`` builds the controller (default: :func:`default_controller`).
+    name = "replay"
+
+    def __init__(self, n: int) -> None:
+        self._active = True
+        self.healthy: tuple[bool, str] = (True, "")
+        self.last: tuple[np.ndarray, int] = (np.zeros(n), 0)
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def lifecycle(self) -> str:
+        return "active" if self._active else "inactive"
+
+    def set_recorded(self, active: bool, ok: bool, detail: str) -> None:
+        self._active = active
+        self.healthy = (ok, detail)
+
+    def write(self, qd_rad_s: np.ndarray, valid_until_ns: int) -> None:
+        self.last = (np.array(qd_rad_s, dtype=float), int(valid_until_ns))
+
+    def stop(self) -> None:
+        return None
+
+    def estop(self) -> None:
+        self._active = False
+
+    def activate(self) -> None:
+        self._active = True
+
+    def deactivate(self) -> None:
+        self._active = False
+
+    def health(self) -> tuple[bool, str]:
+        return self.healthy
+
+
+class Replayer:
+    """Re-runs ``cfg``'s tick on recorded ticks; see the module docstring.
+
+    ``solve_budget_s`` replaces ``controller.max_solve_time_s`` (None keeps it): a replay on a
+    busy or slower machine must not fail solves the daemon finished in time; the daemon's own
+    over-budget verdicts are replayed from the recording. ``controller_factory`` builds the
+    controller (default: :func:`default_controller`).
     """
 
     def __init__(
@@ -199,30 +238,21 @@ class Replayer:
             ctrl_cfg = cfg.model_copy(update={"controller": cfg.controller.model_copy(
                 update={"max_solve_time_s": float(solve_budget_s)})})
         self.ctrl = (controller_factory or default_controller)(ctrl_cfg)
-        wd = cfg.watchdog
-        period_s = 1.0 / cfg.loop.rate_hz
-        self.filter = SafetyFilter.for_config(cfg, period_s, lookahead_s=wd.command_valid_for_s)
+        self._over_budget = False
+        if hasattr(self.ctrl, "budget_verdict"):
+            self.ctrl.budget_verdict = lambda _us: self._over_budget
+        self.adapter = ReplayAdapter(cfg.robot.n_joints)
+        self._send_ns = 0
+        self.spine = SpineTick(cfg, controller=self.ctrl, adapter=self.adapter,
+                               clock=lambda: self._send_ns)
         self.report = ReplayReport(
             controller=Divergence(tolerance_rad_s), command=Divergence(tolerance_rad_s)
         )
-        self.state = "idle"
-        lim = WireLimits.from_config(cfg)
-        tol = wd.future_stamp_tolerance_s
-        ctl = self.ctrl
-        # The daemon's input table (lapctl.daemon.node.Daemon): key, mailbox, consumer.
-        self._inputs: dict[str, tuple[Mailbox[Any], Callable[[Any, int], None] | None]] = {
-            "in/keypoints": (Mailbox("keypoints", parse_keypoints, lim, wd.keypoint_timeout_s, tol),
-                             lambda env, now: ctl.on_keypoints(env.body, now)),
-            "in/joint_state": (Mailbox("joint_state", parse_joint_state, lim,
-                                       wd.joint_state_timeout_s, tol), None),
-            "in/instruments": (Mailbox("instruments", parse_instruments, lim,
-                                       wd.keypoint_timeout_s, tol),
-                               lambda env, now: ctl.on_instruments(env.body.tips)),
-            "in/target": (Mailbox("target", parse_target, lim, None, tol),
-                          lambda env, now: ctl.on_target(env.body)),
-            "in/deadman": (Mailbox("deadman", parse_deadman, lim, wd.deadman_timeout_s, tol),
-                           None),
-        }
+
+    @property
+    def filter(self) -> Any:
+        """The replayed tick's safety filter."""
+        return self.spine.filter
 
     def run(self, recorded_ticks: Iterable[Tick]) -> ReplayReport:
         """Replay every tick; the report is also kept in ``self.report``."""
@@ -231,7 +261,7 @@ class Replayer:
         return self.report
 
     def tick(self, t: Tick) -> None:
-        """Replay one tick: its events in order, then the step and the comparisons."""
+        """Replay one tick: its inputs and requests in order, then the tick and the comparisons."""
         rep = self.report
         rep.ticks += 1
         for ch, stamp, msg in t.events:
@@ -239,84 +269,87 @@ class Replayer:
                 rep.first_stamp_ns = stamp
             self._event(ch, stamp, msg)
         cyc, cmd = t.cycle, t.command
-        if cyc is not None and cmd is None:
-            rep.cycles_without_command += 1
-        if cmd is not None and cyc is None:
-            rep.commands_without_cycle += 1
-        stepped = (
-            cyc is not None and cmd is not None and "qd_ctrl" in cyc and "q" in cyc
-            and isinstance(cyc.get("now_ns"), int)
-        )
-        if not stepped:
-            if cmd is not None:
-                rep.not_stepped += 1
-                self.filter.stop()
-                self.ctrl.note_applied(_vector(cmd.get("qd"), self.ctrl.n), t.command_stamp_ns)
+        if t.failed:
+            assert cmd is not None
+            rep.cycles_failed += 1
+            self.spine.zero(t.command_stamp_ns)
+            self.spine.supervisor.note_cycle_error(t.command_stamp_ns,
+                                                   str(cmd.get("error", "recorded cycle error")))
             return
-        assert cyc is not None and cmd is not None
+        if cyc is None or not isinstance(cyc.get("now_ns"), int):
+            if cmd is not None:
+                rep.commands_without_cycle += 1
+            return
+        if cmd is None:
+            rep.cycles_without_command += 1
         if rep.first_stamp_ns is None:
             rep.first_stamp_ns = cyc["now_ns"]
-        strategy = cyc.get("strategy")
-        if isinstance(strategy, str) and strategy and strategy != self.ctrl.strategy:
-            self.ctrl.set_strategy(strategy)
-            rep.strategy_switches += 1
         now_ns = int(cyc["now_ns"])
-        q = _vector(cyc["q"], self.ctrl.n)
-        out = self.ctrl.step(q, now_ns)
-        rep.stepped += 1
-        state = cyc.get("state", self.state)
-        self.state = state
-        replayed_cmd = self.filter.apply(out.qd, q) if state == "active" else self.filter.stop()
+        # What the daemon read from outside (older recordings: the tick's time, not late, ...).
+        send = cyc.get("send_ns")
+        self._send_ns = int(send) if isinstance(send, int) else now_ns
+        self.adapter.set_recorded(bool(cyc.get("adapter_active", True)),
+                                  bool(cyc.get("adapter_ok", True)),
+                                  str(cyc.get("adapter_detail", "")))
+        self._over_budget = cyc.get("error") == "solve over budget"
+        res = self.spine.run(now_ns, index=int(cyc.get("cycle", 0)),
+                             late=bool(cyc.get("late", False)),
+                             stalled=bool(cyc.get("stalled", False)))
         index = t.index
-        rep.controller.add(index, now_ns, cyc["qd_ctrl"], np.asarray(out.qd, dtype=float))
-        rep.command.add(index, now_ns, cmd.get("qd"), replayed_cmd)
-        rec_status = cyc.get("status")
-        if rec_status is not None and rec_status != out.status.value:
-            rep.status_mismatches += 1
-            if rep.first_status_mismatch is None:
-                rep.first_status_mismatch = {
-                    "cycle": index, "stamp_ns": now_ns, "recorded": rec_status,
-                    "replayed": out.status.value, "error": out.error,
-                }
-        self.ctrl.note_applied(_vector(cmd.get("qd"), self.ctrl.n), now_ns)
+        out = res.output
+        if out is None:
+            rep.not_stepped += 1
+        else:
+            rep.stepped += 1
+            if "qd_ctrl" in cyc:
+                rep.controller.add(index, now_ns, cyc["qd_ctrl"], np.asarray(out.qd, dtype=float))
+            rec_status = cyc.get("status")
+            if rec_status is not None and rec_status != out.status.value:
+                rep.status_mismatches += 1
+                if rep.first_status_mismatch is None:
+                    rep.first_status_mismatch = {
+                        "cycle": index, "stamp_ns": now_ns, "recorded": rec_status,
+                        "replayed": out.status.value, "error": out.error,
+                    }
+        if cmd is not None:
+            rep.command.add(index, now_ns, cmd.get("qd"), res.command)
+        rec_state = cyc.get("state")
+        if isinstance(rec_state, str) and rec_state != res.state.value:
+            rep.state_mismatches += 1
+            if rep.first_state_mismatch is None:
+                rep.first_state_mismatch = {"cycle": index, "stamp_ns": now_ns,
+                                            "recorded": rec_state, "replayed": res.state.value}
 
     def _event(self, ch: str, stamp_ns: int, msg: Any) -> None:
         rep = self.report
-        if ch == CH_STATE and isinstance(msg, dict):
-            new, old = msg.get("to"), msg.get("from")
-            if msg.get("reason") == "reset" and old in _LATCHED:
-                # The daemon resets controller and filter when a reset clears a latched state.
-                self.ctrl.reset()
-                self.filter.reset()
-                rep.controller_resets += 1
-            if isinstance(new, str):
-                self.state = new
-            return
-        if ch == "ctl" and isinstance(msg, dict):
-            if msg.get("cmd") == "estop":
-                self.filter.stop()
-            name = msg.get("strategy")
-            if (msg.get("cmd") in ("set_strategy", "strategy") and msg.get("ok")
-                    and isinstance(name, str) and name != self.ctrl.strategy):
-                self.ctrl.set_strategy(name)
+        if ch == CH_STATE or not isinstance(msg, dict):
+            return  # transitions are the replayed supervisor's own: compared per tick
+        if ch == "ctl":
+            cmd = msg.get("cmd")
+            if not isinstance(cmd, str):
+                return
+            strategy = msg.get("strategy")
+            strategy = strategy if isinstance(strategy, str) else None
+            before, latched = self.ctrl.strategy, self.spine.supervisor.latched
+            reply = self.spine.request(cmd, strategy, stamp_ns)
+            if self.ctrl.strategy != before:
                 rep.strategy_switches += 1
+            if cmd == "reset" and reply.ok and latched:
+                rep.controller_resets += 1
+            if reply.ok != bool(msg.get("ok", reply.ok)):
+                rep.request_mismatches += 1
             return
-        entry = self._inputs.get(ch)
-        if entry is None or not isinstance(msg, dict):
+        if not ch.startswith(CH_IN_PREFIX) or ch not in self.spine.inputs.table:
             return
-        mb, consume = entry
         try:
             payload = msgpack.packb(msg)
         except (TypeError, ValueError, OverflowError):
             rep.inputs_refused += 1
             return
-        env = mb.offer(payload, stamp_ns)
-        if env is None:
+        if self.spine.offer(ch, payload, stamp_ns) is None:
             rep.inputs_refused += 1
-            return
-        rep.inputs_fed += 1
-        if consume is not None:
-            consume(env, stamp_ns)
+        else:
+            rep.inputs_fed += 1
 
 
 def _vector(x: Any, n: int) -> np.ndarray:
@@ -330,9 +363,9 @@ def _vector(x: Any, n: int) -> np.ndarray:
 
 def default_controller(cfg: LapctlConfig) -> Controller:
     """The controller ``lapctl run`` builds for ``cfg``, GP offline samples included."""
-    from lapctl.daemon.app import load_gp_offline
+    from lapctl.gp import load_offline_for
 
-    return Controller(cfg, gp_offline=load_gp_offline(cfg))
+    return Controller(cfg, gp_offline=load_offline_for(cfg))
 
 
 def format_report(rep: ReplayReport, t0_ns: int | None = None) -> str:
@@ -360,9 +393,11 @@ def format_report(rep: ReplayReport, t0_ns: int | None = None) -> str:
         if d.first_cycle is not None:
             lines.append(f"           first difference at {at(d.first_cycle, d.first_stamp_ns)}: "
                          f"recorded {vec(d.first_recorded)} replayed {vec(d.first_replayed)}")
-    m = rep.first_status_mismatch
-    lines.append(f"status     {rep.status_mismatches} cycles with another status"
-                 + ("" if m is None else f" (first at {at(m['cycle'], m['stamp_ns'])}: recorded "
-                                         f"{m['recorded']}, replayed {m['replayed']})"))
+    for name, count, m in (("status", rep.status_mismatches, rep.first_status_mismatch),
+                           ("state", rep.state_mismatches, rep.first_state_mismatch)):
+        lines.append(f"{name:<10} {count} cycles with another {name}"
+                     + ("" if m is None else f" (first at {at(m['cycle'], m['stamp_ns'])}: "
+                                             f"recorded {m['recorded']}, replayed "
+                                             f"{m['replayed']})"))
     lines.append("result     " + ("DIFFERENT" if rep.diverged else "same commands"))
     return "\n".join(lines)

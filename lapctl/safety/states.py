@@ -35,6 +35,7 @@ class Reason(StrEnum):
     VIEW_LOST = "view_lost"                # no estimate of the tracked point
     SOLVE_FAILED = "solve_failed"          # QP failed, non-finite, or over its time budget
     CYCLE_ERROR = "cycle_error"            # an exception ended the cycle
+    INTERNAL_ERROR = "internal_error"      # an exception inside the controller's step
     STALL = "stall"                        # the stall watchdog stopped the adapter
     RCM_ERROR = "rcm_error"                # shaft off the trocar beyond robot.trocar.hold_error_m
     # fault causes (latched)
@@ -42,18 +43,19 @@ class Reason(StrEnum):
     SOLVER_FAILURES = "solver_failures"    # solver_fail_limit failures in a row
     OVERRUNS = "overruns"                  # overrun_fault_limit late ticks in a row (a hold)
     CYCLE_ERRORS = "cycle_errors"          # solver_fail_limit cycle exceptions in a row
+    INTERNAL_ERRORS = "internal_errors"    # solver_fail_limit controller exceptions in a row
     ADAPTER_FAULT = "adapter_fault"        # the adapter reports itself unhealthy
     RCM_FAULT = "rcm_fault"                # shaft off the trocar beyond robot.trocar.fault_error_m
 
 
 HOLD_REASONS = frozenset({
     Reason.DEADMAN, Reason.JOINT_STATE_STALE, Reason.KEYPOINTS_STALE, Reason.NO_STATE,
-    Reason.VIEW_LOST, Reason.SOLVE_FAILED, Reason.CYCLE_ERROR, Reason.STALL, Reason.SETTLING,
-    Reason.OVERRUNS, Reason.RCM_ERROR,
+    Reason.VIEW_LOST, Reason.SOLVE_FAILED, Reason.CYCLE_ERROR, Reason.INTERNAL_ERROR,
+    Reason.STALL, Reason.SETTLING, Reason.OVERRUNS, Reason.RCM_ERROR,
 })
 FAULT_REASONS = frozenset({
     Reason.JOINT_STATE_LOST, Reason.SOLVER_FAILURES, Reason.CYCLE_ERRORS,
-    Reason.ADAPTER_FAULT, Reason.RCM_FAULT,
+    Reason.INTERNAL_ERRORS, Reason.ADAPTER_FAULT, Reason.RCM_FAULT,
 })
 
 

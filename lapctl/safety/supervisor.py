@@ -11,6 +11,7 @@ keypoints older than keypoint_timeout_s    hold until fresh
 joint state older than joint_state_timeout_s  hold (zero velocity)
 joint state older than joint_state_fault_s fault
 solver failure / non-finite / over budget  hold this cycle; solver_fail_limit in a row: fault
+exception inside the controller            hold (internal_error, with its text); limit: fault
 loop late by more than one period          counted; overrun_fault_limit in a row: hold
                                            until stop_cycles ticks on time (issue 11)
 exception in a cycle                       hold; solver_fail_limit in a row: fault
@@ -37,8 +38,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from lapctl.config.models import WatchdogConfig
-from lapctl.controller.types import CycleStatus
 from lapctl.safety.states import Reason, SupervisorState, Transition
+from lapctl.wire.messages import CycleStatus
 
 _S = SupervisorState
 _log = logging.getLogger("lapctl.safety")
@@ -49,7 +50,8 @@ class CycleCheck:
     """What the supervisor looks at each cycle; the node fills one instance in place.
 
     Ages [s] are ``now - stamp_ns`` of the newest accepted message (``inf`` when none yet).
-    ``controller`` is the controller's status this cycle, None when it did not step.
+    ``controller`` is the controller's status this cycle, None when it did not step;
+    ``controller_error`` its error text (the exception for ``internal_error``).
     ``late`` is True when this tick started more than one period after its deadline.
     """
 
@@ -60,6 +62,7 @@ class CycleCheck:
     deadman_age_s: float = math.inf
     late: bool = False
     controller: CycleStatus | None = None
+    controller_error: str = ""
     adapter_ok: bool = True
     adapter_detail: str = ""
     # Distance from the trocar point to the shaft line at the measured joints [m]; NaN: none.
@@ -93,9 +96,11 @@ class Supervisor:
         self._late_streak = 0
         self._solve_streak = 0
         self._error_streak = 0
+        self._internal_streak = 0
         self._stall_pending = False
         self.counters: dict[str, int] = {
-            "cycles": 0, "late": 0, "solve_failed": 0, "cycle_errors": 0, "stalls": 0,
+            "cycles": 0, "late": 0, "solve_failed": 0, "internal_errors": 0, "cycle_errors": 0,
+            "stalls": 0,
             "transitions": 0, "holds": 0, "faults": 0, "estops": 0,
         }
         self.reason_counts: dict[str, int] = {}
@@ -144,6 +149,7 @@ class Supervisor:
             return False, f"{self.state.value}: disable before reset"
         if self.latched:
             self._late_streak = self._solve_streak = self._error_streak = 0
+            self._internal_streak = 0
             self._stall_pending = False
             self._enter(_S.IDLE, Reason.RESET, "", now_ns)
         return True, ""
@@ -188,6 +194,11 @@ class Supervisor:
             cnt["solve_failed"] += 1
         else:
             self._solve_streak = 0
+        if c.controller is CycleStatus.INTERNAL_ERROR:
+            self._internal_streak += 1
+            cnt["internal_errors"] += 1
+        else:
+            self._internal_streak = 0
         stall = self._stall_pending
         self._stall_pending = False
 
@@ -202,6 +213,8 @@ class Supervisor:
             return self._fault(
                 Reason.SOLVER_FAILURES, f"{self._solve_streak} failures in a row", c.now_ns
             )
+        if self._internal_streak >= wd.solver_fail_limit:
+            return self._fault(Reason.INTERNAL_ERRORS, c.controller_error, c.now_ns)
         if not c.adapter_ok:
             return self._fault(Reason.ADAPTER_FAULT, c.adapter_detail, c.now_ns)
         rcm_over = 0
@@ -237,7 +250,9 @@ class Supervisor:
         elif c.controller is CycleStatus.VIEW_LOST:
             cause = Reason.VIEW_LOST
         elif c.controller is CycleStatus.SOLVE_FAILED:
-            cause = Reason.SOLVE_FAILED
+            cause, detail = Reason.SOLVE_FAILED, c.controller_error
+        elif c.controller is CycleStatus.INTERNAL_ERROR:
+            cause, detail = Reason.INTERNAL_ERROR, c.controller_error
         if cause is not None:
             self._hold(cause, detail, c.now_ns)
             self._zero_streak += 1

@@ -21,7 +21,6 @@ from numpy.typing import NDArray
 
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
-from lapctl.controller.types import Keypoint, KeypointFrame, Target
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.kinematics.transforms import invert_transform
 from lapctl.sim.paths import ScriptedPath, TipPath
@@ -34,6 +33,7 @@ from lapctl.sim.scenario import (
     ScriptedInstrument,
 )
 from lapctl.sim.trocar import BodyWallModel, sim_trocar
+from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 Array = NDArray[np.float64]
 

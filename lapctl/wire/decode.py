@@ -15,7 +15,6 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from lapctl.controller.types import Keypoint, KeypointFrame, Target
 from lapctl.wire.errors import RejectReason, WireDecodeError
 from lapctl.wire.limits import (
     INT63_MAX,
@@ -40,6 +39,9 @@ from lapctl.wire.messages import (
     InstrumentTips,
     JointState,
     JointVelocityCommand,
+    Keypoint,
+    KeypointFrame,
+    Target,
 )
 
 Msg = dict[str, Any]

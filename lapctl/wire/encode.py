@@ -12,9 +12,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from lapctl.controller.types import KeypointFrame, Target
 from lapctl.wire.limits import MAX_ID_LEN, MAX_STR_LEN
-from lapctl.wire.messages import SCHEMA_VERSION, CtlReply
+from lapctl.wire.messages import SCHEMA_VERSION, CtlReply, KeypointFrame, Target
 
 _packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 

@@ -1,8 +1,11 @@
-"""Decoded wire messages that have no type in :mod:`lapctl.controller.types`."""
+"""The one home of lapctl's message types: decoded wire messages and the controller's cycle status.
+
+Every layer (wire, controller, safety, spine, daemon, recorder) imports them from here."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Generic, TypeVar
 
 import numpy as np
@@ -15,6 +18,50 @@ SCHEMA_VERSION = 1
 
 #: ``cmd`` values of a ``ctl`` request; ``strategy`` without a name reads the current one.
 CTL_COMMANDS = ("enable", "disable", "estop", "reset", "set_strategy", "strategy")
+
+
+@dataclass(frozen=True)
+class Keypoint:
+    """One detected image point [px]; ``depth_m`` None when the vision node gives no depth."""
+
+    id: str
+    u_px: float
+    v_px: float
+    depth_m: float | None = None
+    conf: float = 1.0
+
+
+@dataclass(frozen=True)
+class KeypointFrame:
+    """Keypoints of one camera frame, stamped at capture (sender clock, ns)."""
+
+    frame_stamp_ns: int
+    points: tuple[Keypoint, ...]
+    # Points the decoder dropped from this frame: (id, reason) (outside the image or depth range).
+    dropped: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class Target:
+    """The current surgical target: in ``base`` [m] or directly in the image [px]."""
+
+    id: str
+    p_in_base_m: tuple[float, float, float] | None = None
+    s_px: tuple[float, float] | None = None
+    phase: str = "transit"
+
+
+class CycleStatus(StrEnum):
+    """Outcome of one controller cycle."""
+
+    OK = "ok"                    # a command was computed
+    INACTIVE = "inactive"        # tracked point inside the comfort disk: exactly zero velocity
+    VIEW_LOST = "view_lost"      # no tracked point estimate: zero velocity
+    SOLVE_FAILED = "solve_failed"  # the QP solver returned no (finite, timely) solution
+    NO_STATE = "no_state"        # no joint state yet
+    # An exception inside the controller (a bug or an impossible input, not a solver verdict):
+    # zero velocity; CycleOutput.error holds "ExceptionType: message".
+    INTERNAL_ERROR = "internal_error"
 
 
 @dataclass(frozen=True, slots=True)

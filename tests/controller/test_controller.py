@@ -186,8 +186,10 @@ def test_an_exception_inside_the_cycle_gives_zero_velocity() -> None:
     ctl.ws.solve = boom  # type: ignore[method-assign]
     ctl.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 900.0, 512.0, 0.08),)), 0)
     out = ctl.step(q, 0)
-    assert out.status == CycleStatus.SOLVE_FAILED
-    assert "injected" in out.error and np.all(out.qd == 0.0)
+    # An exception is the controller's own error, not a solver's verdict: its cause is kept.
+    assert out.status == CycleStatus.INTERNAL_ERROR
+    assert out.error == "RuntimeError: injected" and np.all(out.qd == 0.0)
+    assert ctl.counters["internal_errors"] == 1 and ctl.counters["solve_failed"] == 0
 
 
 def test_unknown_strategy_is_a_config_error() -> None:

@@ -12,8 +12,9 @@ import numpy as np
 
 from hw_adapters.base import Adapter
 from lapctl.config import STRATEGIES, LapctlConfig
-from lapctl.controller.types import CycleOutput, CycleStatus
+from lapctl.controller.types import CycleOutput
 from lapctl.exceptions import AdapterError, ConfigError
+from lapctl.wire.messages import CycleStatus
 
 
 class ScriptedController:

@@ -20,7 +20,6 @@ import pytest
 import zenoh
 
 from lapctl.config import LapctlConfig
-from lapctl.controller.types import CycleStatus, Keypoint, KeypointFrame, Target
 from lapctl.daemon import Daemon, Notifier, Tick
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.safety import SupervisorState
@@ -38,6 +37,7 @@ from lapctl.wire import (
     root_for,
 )
 from lapctl.wire.limits import WireLimits
+from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
 from tests.daemon.doubles import RecordingAdapter, ScriptedController
 from tests.integration.netutil import client, free_port, router, wait_until
 
@@ -209,7 +209,10 @@ def test_lifecycle_and_explicit_enable(rig: Rig) -> None:
     np.testing.assert_allclose(last.body.qd_rad_s, QD)
     assert last.body.valid_until_ns == last.stamp_ns + int(rig.cfg.watchdog.command_valid_for_s
                                                            * 1e9)
-    assert rig.adapter.writes[-1][1] == rig.now + 50 * MS
+    # One time base: the command's instant is after the tick's time (the compute in between),
+    # its validity command_valid_for_s from that instant (stamp and adapter alike).
+    assert 0 <= last.stamp_ns - rig.now < 50 * MS
+    assert rig.adapter.writes[-1][1] == last.body.valid_until_ns
     assert [m.seq for m in (decode_joint_velocity(x.payload.to_bytes(), lim) for x in msgs)] == \
         sorted(m.seq for m in (decode_joint_velocity(x.payload.to_bytes(), lim) for x in msgs))
 
@@ -489,7 +492,8 @@ def test_status_and_liveliness(rig: Rig) -> None:
         assert "controller" in rig.d.status()["alive"]
     finally:
         tok.undeclare()
-    assert wait_until(lambda: "vision" not in rig.d.status()["alive"], 3.0)
+    assert wait_until(lambda: (rig.run(1) and False) or "vision" not in rig.d.status()["alive"],
+                      3.0)
 
 
 def test_shutdown_zero_first_then_deactivate_and_close(rig: Rig) -> None:

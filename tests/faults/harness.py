@@ -37,7 +37,6 @@ import numpy as np
 import zenoh
 
 from lapctl.config import LapctlConfig, load_config
-from lapctl.controller.types import Keypoint, KeypointFrame
 from lapctl.wire import (
     decode_ctl_reply,
     decode_status,
@@ -47,6 +46,7 @@ from lapctl.wire import (
     keys,
     root_for,
 )
+from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.conftest import REPO_ROOT
 from tests.integration.netutil import endpoint, free_port, router, wait_until
 

@@ -116,6 +116,10 @@ class InjectableWorkspace(Workspace):
         self.inner.reset()
 
 
+#: Writes this close after a raised one are the same cycle's zero path (a period is 10 ms).
+SAME_CYCLE_NS = 3_000_000
+
+
 class InjectableAdapter(ZenohAdapter):
     """The generic zenoh adapter with a hanging write, raising writes and a raising health check."""
 
@@ -150,13 +154,16 @@ class InjectableAdapter(ZenohAdapter):
             ms, sw.stall_ms = sw.stall_ms, 0.0
             sw.note("stall")
             time.sleep(ms * 1e-3)
-        # One cycle's writes share valid_until_ns (its command, then the zero command the
-        # daemon sends after the exception): count cycles, not writes.
-        if valid_until_ns != sw.raised_valid_until_ns and sw.write_raise_cycles > 0:
+        # One cycle's writes (its command, then the zero command the tick's zero path sends
+        # after the exception, stamped microseconds later) raise together: count cycles, not
+        # writes. A write within SAME_CYCLE_NS after the raised one belongs to its cycle.
+        same = 0 <= valid_until_ns - sw.raised_valid_until_ns < SAME_CYCLE_NS
+        if not same and sw.write_raise_cycles > 0:
             sw.write_raise_cycles -= 1
             sw.raised_valid_until_ns = valid_until_ns
             sw.note("write_raise")
-        if valid_until_ns == sw.raised_valid_until_ns:
+            same = True
+        if same:
             raise RuntimeError(sw.raise_message)
         super()._on_write(qd_rad_s, valid_until_ns)
 

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from lapctl.config import LapctlConfig
-from lapctl.controller.types import Keypoint, KeypointFrame
 from lapctl.daemon import Daemon, Tick
 from lapctl.wire import encode_ctl_request, encode_joint_state, encode_keypoints
+from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.daemon.doubles import RecordingAdapter, ScriptedController
 from tests.integration.netutil import free_port, router
 

@@ -22,7 +22,6 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from lapctl.config import STRATEGIES, LapctlConfig
-from lapctl.controller.types import Keypoint, KeypointFrame, Target
 from lapctl.daemon.mailbox import Mailbox
 from lapctl.exceptions import DecodeError
 from lapctl.wire import (
@@ -52,6 +51,7 @@ from lapctl.wire import (
     parse_joint_state,
 )
 from lapctl.wire.limits import INT63_MAX, MAX_ID_LEN, MAX_POINTS, MAX_TIPS, UINT64_MAX
+from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 SETTINGS = settings(max_examples=200, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])

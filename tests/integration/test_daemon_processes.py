@@ -25,7 +25,6 @@ import pytest
 import zenoh
 
 from lapctl.config import LapctlConfig, load_config
-from lapctl.controller.types import Keypoint, KeypointFrame
 from lapctl.wire import (
     WireLimits,
     decode_joint_state,
@@ -36,6 +35,7 @@ from lapctl.wire import (
     keys,
     root_for,
 )
+from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.conftest import REPO_ROOT
 from tests.integration.netutil import endpoint, free_port, router, wait_until
 

@@ -1,16 +1,17 @@
 """A daemon-shaped closed loop that writes a recording, for the replay tests.
 
-It records what ``lapctl.daemon.node.Daemon`` records and in the same order each tick: the
-inputs (as the unpacked msgpack maps), state transitions, the command, the cycle. The plant is
-perfect (q += qd dt); one instrument tip moves sideways in front of the camera so that it leaves
-the comfort disk and the controller has to move the camera.
+It runs the daemon's own tick (:class:`lapctl.spine.Tick`) with a real recorder, so it records
+what the daemon records, in the same order. The arm is perfect (q += qd dt); one instrument tip
+moves sideways in front of the camera so that it leaves the comfort disk and the controller has
+to move the camera.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -19,17 +20,10 @@ from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config import load_config
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.controller.types import Keypoint, KeypointFrame
-from lapctl.recorder import (
-    Recorder,
-    command_message,
-    cycle_message,
-    recording_files,
-    recording_metadata,
-    state_message,
-)
-from lapctl.safety.filter import SafetyFilter
+from lapctl.recorder import Recorder, recording_files, recording_metadata
+from lapctl.spine import Tick
 from lapctl.wire.encode import encode_joint_state, encode_keypoints
+from lapctl.wire.messages import Keypoint, KeypointFrame
 
 ROOT = Path(__file__).resolve().parents[2]
 T0_NS = 1_700_000_000_000_000_000
@@ -64,6 +58,72 @@ def raw(payload: bytes) -> dict[str, object]:
     return dict(msgpack.unpackb(payload, raw=False))
 
 
+class PerfectArm:
+    """The robot of the synthetic loop: ``q += qd dt`` with the command while it is valid.
+
+    ``healthy`` False makes it report a fault (the supervisor's adapter rule)."""
+
+    name = "perfect"
+
+    def __init__(self, q: np.ndarray) -> None:
+        self.q = q.copy()
+        self.qd = np.zeros_like(q)
+        self.valid_until_ns = -1
+        self.healthy = True
+        self._active = True
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def lifecycle(self) -> str:
+        return "active" if self._active else "inactive"
+
+    def write(self, qd: np.ndarray, valid_until_ns: int) -> None:
+        self.qd = np.array(qd, dtype=float)
+        self.valid_until_ns = valid_until_ns
+
+    def stop(self) -> None:
+        self.qd = np.zeros_like(self.q)
+
+    def estop(self) -> None:
+        self.stop()
+        self._active = False
+
+    def activate(self) -> None:
+        self._active = True
+
+    def deactivate(self) -> None:
+        self._active = False
+
+    def health(self) -> tuple[bool, str]:
+        return (True, "") if self.healthy else (False, "arm reports a fault")
+
+    def advance(self, now_ns: int, dt_s: float) -> np.ndarray:
+        qd = self.qd if now_ns <= self.valid_until_ns else np.zeros_like(self.q)
+        self.q = self.q + qd * dt_s
+        return qd
+
+
+class _Tamper:
+    """A recorder in front of the real one that may change the recorded commands."""
+
+    def __init__(self, rec: Recorder, change: Callable[[int, np.ndarray], np.ndarray] | None):
+        self.rec = rec
+        self.change = change
+
+    def record(self, channel: str, stamp_ns: int, msg: Mapping[str, Any]) -> None:
+        if self.change is not None and channel == "out/joint_velocity" and not msg.get("zero"):
+            m = dict(msg)
+            m["qd"] = [float(x) for x in self.change(int(m["cycle"]), np.array(m["qd"]))]
+            msg = m
+        self.rec.record(channel, stamp_ns, msg)
+
+    def close(self) -> bool:
+        return self.rec.close()
+
+
 def make_recording(
     cfg: LapctlConfig,
     directory: Path,
@@ -72,68 +132,54 @@ def make_recording(
     switch_at: tuple[int, str] | None = None,
     fault_at: tuple[int, int] | None = None,
 ) -> list[Path]:
-    """Run ``n_ticks`` at ``cfg.loop.rate_hz`` and record them into ``directory``.
+    """Run ``n_ticks`` of the daemon's tick (:class:`lapctl.spine.Tick`, real recorder) at
+    ``cfg.loop.rate_hz`` over a :class:`PerfectArm` and record them into ``directory``.
 
     ``recorded_command(tick, cmd)`` may change what is written as the command of a tick (the
-    plant and the controller still get the real one): a recording that disagrees with a replay.
-    ``switch_at = (tick, strategy)``: a ``ctl set_strategy`` request at that tick.
-    ``fault_at = (fault_tick, reset_tick)``: a fault, then a ``ctl reset`` (which resets the
-    controller and the filter, as the daemon does) and an enable two ticks later.
+    arm and the controller still get the real one): a recording that disagrees with a replay.
+    ``switch_at = (tick, strategy)``: a ``set_strategy`` request at that tick.
+    ``fault_at = (fault_tick, reset_tick)``: the arm reports a fault from ``fault_tick`` (the
+    supervisor latches ``adapter_fault``), recovers at ``reset_tick`` where a ``reset`` request
+    follows (resetting the controller and the filter), and an ``enable`` two ticks later.
     """
     rcfg = cfg.recorder.model_copy(update={"enabled": True, "directory": directory})
     rec = Recorder(rcfg, metadata=recording_metadata(cfg), fsync=False)
     ctrl = Controller(cfg)
     period_s = 1.0 / cfg.loop.rate_hz
-    filt = SafetyFilter(cfg.robot, period_s, lookahead_s=cfg.watchdog.command_valid_for_s)
     model = EyeInHand.from_config(cfg)
-    q = np.array(cfg.robot.q_home_rad, dtype=float)
-    T = model.camera_pose(q)
+    arm = PerfectArm(np.array(cfg.robot.q_home_rad, dtype=float))
+    now_box = [T0_NS]
+    tick = Tick(cfg, controller=ctrl, adapter=arm, recorder=_Tamper(rec, recorded_command),
+                clock=lambda: now_box[0])
+    T = model.camera_pose(arm.q)
     depth = cfg.camera.working_depth_m
     p0 = T[:3, 3] + depth * T[:3, 2]                  # on the optical axis at the working depth
     side = T[:3, 0]                                   # image +u direction, in base
     sweep_m = 400.0 / cfg.camera.f_px * depth         # about 400 px in the image
-    state = "idle"
-    qd = np.zeros_like(q)
+    qd = np.zeros_like(arm.q)
     for k in range(n_ticks):
         now = T0_NS + int(k * period_s * 1e9)
-        js = raw(encode_joint_state(q, qd, seq=k, stamp_ns=now))
-        rec.record("in/joint_state", now, js)
+        now_box[0] = now
+        tick.offer("in/joint_state", encode_joint_state(arm.q, qd, seq=k, stamp_ns=now), now)
         if k % FRAME_EVERY == 0:
             cap = now - FRAME_LATENCY_NS
             p_tip = p0 + side * sweep_m * min(1.0, k / (0.6 * n_ticks))
-            s_px, d = model.project_base_point(q, p_tip)
+            s_px, d = model.project_base_point(arm.q, p_tip)
             frame = KeypointFrame(cap, (Keypoint("tool1", float(s_px[0]), float(s_px[1]),
                                                  float(d), 0.9),))
-            kp = raw(encode_keypoints(frame, seq=k // FRAME_EVERY, stamp_ns=now))
-            rec.record("in/keypoints", now, kp)
-            ctrl.on_keypoints(frame, now)
+            tick.offer("in/keypoints", encode_keypoints(frame, seq=k // FRAME_EVERY,
+                                                        stamp_ns=now), now)
         if switch_at is not None and k == switch_at[0]:
-            ctrl.set_strategy(switch_at[1])
-            rec.record("ctl", now, {"cmd": "set_strategy", "strategy": switch_at[1], "ok": True,
-                                    "error": "", "state": state})
+            tick.request("set_strategy", switch_at[1], now)
+        if fault_at is not None and k == fault_at[0]:
+            arm.healthy = False
         if fault_at is not None and k == fault_at[1]:
-            rec.record("state", now, state_message(k, "fault", "idle", "reset", ctrl.strategy))
-            rec.record("ctl", now, {"cmd": "reset", "strategy": None, "ok": True, "error": "",
-                                    "state": "idle"})
-            ctrl.reset()
-            filt.reset()
-            state = "idle"
-        out = ctrl.step(q, now)
+            arm.healthy = True
+            tick.request("reset", None, now)
         enable_at = [ENABLE_AT] + ([fault_at[1] + 2] if fault_at is not None else [])
         if k in enable_at:
-            rec.record("state", now, state_message(k, "idle", "active", "enable", ctrl.strategy))
-            state = "active"
-        if fault_at is not None and k == fault_at[0]:
-            rec.record("state", now, state_message(k, state, "fault", "solver_failures",
-                                                   ctrl.strategy))
-            state = "fault"
-        cmd = filt.apply(out.qd, q) if state == "active" else filt.stop()
-        ctrl.note_applied(cmd, now)
-        written = cmd if recorded_command is None else recorded_command(k, cmd.copy())
-        rec.record("out/joint_velocity", now, command_message(k, written, now + 50_000_000))
-        rec.record("cycle", now, cycle_message(k, now, q, out, state=state,
-                                               strategy=ctrl.strategy, qd_cmd_rad_s=cmd))
-        qd = cmd
-        q = q + cmd * period_s
+            tick.request("enable", None, now)
+        tick.run(now, index=k)
+        qd = arm.advance(now, period_s)
     assert rec.close()
     return recording_files([directory])

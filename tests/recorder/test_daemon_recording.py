@@ -42,17 +42,44 @@ def write_config(tmp_path: Path) -> Path:
     return cfg
 
 
-def test_daemon_recording_replays_to_the_same_commands(
+#: ctl requests sent during the 30 s recording: (seconds after start, arguments).
+CTL_SCRIPT = [
+    (8.0, ["strategy", "classical"]),
+    (13.0, ["estop"]),
+    (15.0, ["reset"]),
+    (15.5, ["enable"]),
+    (20.0, ["strategy", "visionsafe_enhanced"]),
+    (24.0, ["disable"]),
+    (25.0, ["enable"]),
+]
+
+
+def test_a_30_s_daemon_recording_replays_to_the_same_commands(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    """30 s of ``lapctl run`` on the embedded default with strategy changes, an e-stop, a reset,
+    disable and enable sent by ``lapctl ctl`` while it runs: the replay gives the same commands
+    bit for bit, and the same supervisor state at every tick."""
     cfg = write_config(tmp_path)
     summary_path = tmp_path / "summary.json"
-    p = subprocess.run(
-        [sys.executable, "-m", "lapctl", "run", "--config", str(cfg), "--duration", "3",
+    d = subprocess.Popen(
+        [sys.executable, "-m", "lapctl", "run", "--config", str(cfg), "--duration", "30",
          "--enable", "--quiet", "--summary-json", str(summary_path)],
-        capture_output=True, text=True, timeout=120,
-    )
-    assert p.returncode == 0, p.stderr[-2000:]
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    replies = []
+    try:
+        for at, args in CTL_SCRIPT:
+            time.sleep(max(0.0, at - (time.monotonic() - t0)))
+            c = subprocess.run([sys.executable, "-m", "lapctl", "ctl", *args, "--config", str(cfg)],
+                               capture_output=True, text=True, timeout=30)
+            replies.append((args, c.returncode, c.stdout + c.stderr))
+        _, err = d.communicate(timeout=120)
+    finally:
+        if d.poll() is None:
+            d.kill()
+    assert d.returncode == 0, err[-2000:]
+    assert all(rc == 0 for _, rc, _ in replies), replies
     summary = json.loads(summary_path.read_text())
     files = recording_files([tmp_path / "recordings"])
     infos: list[RecordingInfo] = []
@@ -61,19 +88,23 @@ def test_daemon_recording_replays_to_the_same_commands(
     per: dict[str, int] = {}
     for ch, _, _ in msgs:
         per[ch] = per.get(ch, 0) + 1
-    # A command for every cycle, plus the zero of the stop at shutdown; a cycle record for
-    # every cycle that stepped the controller.
+    # A command and a cycle record for every tick, plus the zero of the stop at shutdown.
+    assert per["cycle"] == summary["cycles"] > 2500
     assert per["out/joint_velocity"] == summary["cycles"] + 1
-    assert summary["cycles"] - 5 <= per["cycle"] <= summary["cycles"]
+    assert per["ctl"] == len(CTL_SCRIPT) + 1  # and the enable at start
     assert per["in/keypoints"] >= summary["inputs"]["in/keypoints"]["accepted"]
-    assert per["in/joint_state"] >= summary["inputs"]["in/joint_state"]["accepted"]
-    assert per["state"] >= 1  # idle -> active at least
+    states = {(m["from"], m["to"]) for ch, _, m in msgs if ch == "state"}
+    assert {("active", "estop"), ("estop", "idle"), ("active", "idle")} <= states
 
     assert main(["replay", str(tmp_path / "recordings"), "--config", str(cfg), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["stepped"] == per["cycle"] and rep["stepped"] > 100
+    assert rep["ticks"] >= per["cycle"]
+    assert rep["stepped"] + rep["not_stepped"] == per["cycle"] and rep["stepped"] > 2500
     assert rep["controller"]["max_abs_rad_s"] == 0.0
     assert rep["command"]["max_abs_rad_s"] == 0.0
+    assert rep["command"]["compared"] == per["cycle"]
+    assert rep["state_mismatches"] == 0 and rep["status_mismatches"] == 0
+    assert rep["strategy_switches"] == 2 and rep["controller_resets"] == 1
     assert rep["inputs_fed"] > 0.9 * (per["in/keypoints"] + per["in/joint_state"])
 
 

@@ -106,7 +106,7 @@ def test_strategy_switch_and_reset_after_a_fault_are_replayed(tmp_path: Path) ->
     assert rep.controller.max_abs_rad_s == 0.0 and rep.command.max_abs_rad_s == 0.0
     # Without the reset the replayed controller keeps its old track: it differs.
     msgs = [r for r in read_recordings(files)
-            if not (r[0] == "state" and r[2].get("reason") == "reset")]
+            if not (r[0] == "ctl" and r[2].get("cmd") == "reset")]
     rep2 = Replayer(config()).run(ticks(msgs))
     assert rep2.controller_resets == 0 and rep2.diverged
 

@@ -13,7 +13,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lapctl.config import LapctlConfig
-from lapctl.controller.types import Keypoint, KeypointFrame, Target
 from lapctl.exceptions import DecodeError
 from lapctl.wire import (
     CtlReply,
@@ -41,6 +40,7 @@ from lapctl.wire import (
     unpack,
 )
 from lapctl.wire.limits import MAX_PAYLOAD_BYTES, MAX_POINTS
+from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 STAMP = 1_700_000_000_000_000_000
 R = RejectReason

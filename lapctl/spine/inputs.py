@@ -1,0 +1,111 @@
+"""The tick's inputs: one mailbox per input key, and what each accepted message does.
+
+Every runner (the daemon's Zenoh subscribers, the adapter's joint-state read, a replay of a
+recording, the lockstep eval, the bench) hands raw payloads to :meth:`Inputs.offer`, so each one
+accepts and refuses exactly the same messages (the schema v1 decoders, stale / future / seq
+checks of :class:`lapctl.spine.mailbox.Mailbox`). ``in/keypoints`` is drained up to
+:data:`KEYPOINT_RING` frames a tick (the camera runs at 25-60 Hz beside a 100 Hz loop, two frames
+can land in one tick; every frame is a Kalman measurement).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from lapctl.config.models import LapctlConfig
+from lapctl.spine.mailbox import Mailbox
+from lapctl.spine.ports import ControllerPort
+from lapctl.spine.ratelog import RateLimitedLog
+from lapctl.wire.decode import (
+    parse_deadman,
+    parse_instruments,
+    parse_joint_state,
+    parse_keypoints,
+    parse_target,
+)
+from lapctl.wire.limits import WireLimits
+from lapctl.wire.messages import Deadman, Envelope, InstrumentTips, JointState
+
+KEYPOINT_RING = 8
+_log = logging.getLogger("lapctl.spine")
+
+#: Input channels, in the order a tick drains them.
+CHANNELS = ("in/keypoints", "in/joint_state", "in/instruments", "in/target", "in/deadman")
+
+Record = Callable[[str, int, Any], None]
+
+
+@dataclass(slots=True)
+class Input:
+    """One input key: channel name (``in/<key>``), mailbox, per-tick drain cap, consumer."""
+
+    channel: str
+    mailbox: Mailbox[Any]
+    drain: int
+    consume: Callable[[Envelope[Any], int], None] | None
+
+
+class Inputs:
+    """The five input mailboxes of ``cfg`` feeding ``controller``.
+
+    ``record(channel, now_ns, raw)`` is called with every decodable message (accepted or not),
+    as the flight recorder keeps them.
+    """
+
+    def __init__(self, cfg: LapctlConfig, controller: ControllerPort,
+                 record: Record | None = None) -> None:
+        wd = cfg.watchdog
+        lim = WireLimits.from_config(cfg)
+        tol = wd.future_stamp_tolerance_s
+        self.keypoints: Mailbox[Any] = Mailbox(
+            "keypoints", parse_keypoints, lim, wd.keypoint_timeout_s, tol)
+        self.joint_state: Mailbox[JointState] = Mailbox(
+            "joint_state", parse_joint_state, lim, wd.joint_state_timeout_s, tol)
+        self.instruments: Mailbox[InstrumentTips] = Mailbox(
+            "instruments", parse_instruments, lim, wd.keypoint_timeout_s, tol)
+        self.target: Mailbox[Any] = Mailbox("target", parse_target, lim, None, tol)
+        self.deadman: Mailbox[Deadman] = Mailbox(
+            "deadman", parse_deadman, lim, wd.deadman_timeout_s, tol)
+        self.controller = controller
+        self.record = record
+        self._ratelog = RateLimitedLog(_log, 1.0)
+        ctl = controller
+        self.table: dict[str, Input] = {
+            "in/keypoints": Input("in/keypoints", self.keypoints, KEYPOINT_RING,
+                                  lambda env, now: ctl.on_keypoints(env.body, now)),
+            "in/joint_state": Input("in/joint_state", self.joint_state, 1, None),
+            "in/instruments": Input("in/instruments", self.instruments, 1,
+                                    lambda env, now: ctl.on_instruments(env.body.tips, env.stamp_ns)),
+            "in/target": Input("in/target", self.target, 1,
+                               lambda env, now: ctl.on_target(env.body)),
+            "in/deadman": Input("in/deadman", self.deadman, 1, None),
+        }
+
+    def offer(self, channel: str, payload: bytes | bytearray | memoryview,
+              now_ns: int) -> Envelope[Any] | None:
+        """One received payload of ``channel`` at ``now_ns``: checked, recorded, consumed.
+
+        Returns the envelope when the mailbox accepted it. Never raises on a message (a
+        consumer's exception propagates: it is a bug in the controller, not bad input).
+        """
+        inp = self.table[channel]
+        mb = inp.mailbox
+        env = mb.offer(payload, now_ns)
+        if self.record is not None and mb.last_raw is not None:
+            self.record(channel, now_ns, mb.last_raw)
+        if env is None:
+            self._ratelog.log(logging.WARNING, channel, f"{channel}: message dropped: "
+                                                        f"{mb.last_error}")
+        elif inp.consume is not None:
+            inp.consume(env, now_ns)
+        return env
+
+    def snapshots(self) -> dict[str, dict[str, Any]]:
+        """Every mailbox's counters (``received``, ``accepted``, ``rejected`` by reason, ...)."""
+        return {ch: inp.mailbox.snapshot() for ch, inp in self.table.items()}
+
+
+__all__ = ["CHANNELS", "KEYPOINT_RING", "Input", "Inputs"]

@@ -1,0 +1,251 @@
+"""The shared tick without Zenoh: time base of a command, supervisor rules, requests, errors.
+
+The robot double models what a robot side does with a command (DESIGN section 7): it runs it
+from its arrival (the ``write`` call, on the real clock) until its ``valid_until_ns``, then
+halts. Each test checks what the robot would run, not only what the tick returns.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+from lapctl.config import LapctlConfig
+from lapctl.controller import Controller
+from lapctl.safety import SupervisorState
+from lapctl.spine import Tick
+from lapctl.wire.encode import encode_joint_state, encode_keypoints
+from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame
+from tests.daemon.doubles import ScriptedController
+
+S = SupervisorState
+MS = 1_000_000
+
+
+class Robot:
+    """What a robot runs: the newest command from its arrival until its validity ends."""
+
+    name = "robot"
+    lifecycle = "active"
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.cmd = np.zeros(n)
+        self.valid_until_ns = -1
+        self.log: list[tuple[int, np.ndarray, np.ndarray]] = []  # (arrival, running, new)
+
+    @property
+    def active(self) -> bool:
+        return True
+
+    def running(self, t_ns: int) -> np.ndarray:
+        return self.cmd if t_ns <= self.valid_until_ns else np.zeros(self.n)
+
+    def write(self, qd: np.ndarray, valid_until_ns: int) -> None:
+        t = time.time_ns()
+        self.log.append((t, self.running(t).copy(), np.array(qd)))
+        self.cmd = np.array(qd)
+        self.valid_until_ns = valid_until_ns
+
+    def stop(self) -> None:
+        self.cmd = np.zeros(self.n)
+
+    def estop(self) -> None:
+        self.stop()
+
+    def activate(self) -> None:
+        return None
+
+    def deactivate(self) -> None:
+        return None
+
+    def health(self) -> tuple[bool, str]:
+        return True, ""
+
+    def violations(self, dqd_max: np.ndarray) -> list[tuple[int, float]]:
+        """Commands (not stops) that change what the robot runs by more than ``dqd_max``:
+        (index, worst ratio)."""
+        out = []
+        for i, (_, run, new) in enumerate(self.log):
+            if not new.any():
+                continue  # a stop is never rate-limited
+            ratio = float(np.max(np.abs(new - run) / dqd_max))
+            if ratio > 1.0 + 1e-9:
+                out.append((i, ratio))
+        return out
+
+
+class SlowController(ScriptedController):
+    """A scripted controller whose step takes ``delays_s[k]`` (a slow stage before the write)."""
+
+    def __init__(self, cfg: LapctlConfig, delays_s: list[float]) -> None:
+        super().__init__(cfg)
+        self.delays_s = delays_s
+        self.k = 0
+
+    def step(self, q: np.ndarray, now_ns: int, qd_meas: np.ndarray | None = None) -> Any:
+        d = self.delays_s[self.k % len(self.delays_s)]
+        self.k += 1
+        if d > 0:
+            time.sleep(d)
+        return super().step(q, now_ns, qd_meas)
+
+
+def feed(tick: Tick, q: np.ndarray, k: int, now: int) -> None:
+    tick.offer("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=k, stamp_ns=now),
+               now)
+    fr = KeypointFrame(now - 5 * MS, (Keypoint("tool1", 900.0, 512.0, 0.08, 1.0),))
+    tick.offer("in/keypoints", encode_keypoints(fr, seq=k, stamp_ns=now), now)
+
+
+def run_delayed(cfg: LapctlConfig, delays_s: list[float], n: int,
+                clock_at_tick_start: bool = False) -> tuple[Robot, Tick, list[Any]]:
+    ctrl = SlowController(cfg, delays_s)
+    ctrl.qd = 0.9 * np.asarray(cfg.robot.qd_max_rad_s)  # far beyond one step: always ramping
+    robot = Robot(cfg.robot.n_joints)
+    start = [0]
+    clock = (lambda: start[0]) if clock_at_tick_start else time.time_ns
+    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=clock)
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    results = []
+    for k in range(n):
+        now = time.time_ns()
+        start[0] = now
+        feed(tick, q, k, now)
+        if k == 0:
+            tick.request("enable", None, now)
+        results.append(tick.run(now, index=k))
+    return robot, tick, results
+
+
+def dqd(cfg: LapctlConfig) -> np.ndarray:
+    return np.asarray(cfg.robot.qdd_max_rad_s2) / cfg.loop.rate_hz
+
+
+@pytest.mark.parametrize("pattern", ["sweep", "random"])
+def test_a_write_delayed_0_to_60_ms_never_breaks_the_acceleration_limit(
+    cfg: LapctlConfig, pattern: str
+) -> None:
+    if pattern == "sweep":
+        delays = [d * 1e-3 for d in (0, 10, 20, 30, 40, 45, 50, 55, 60, 30, 25, 5)]
+    else:
+        delays = list(np.random.default_rng(3).uniform(0.0, 0.060, 40))
+    robot, _, results = run_delayed(cfg, delays, 50)
+    moving = [new for _, _, new in robot.log if new.any()]
+    assert len(moving) > 20  # the arm was commanded to move most of the time
+    assert robot.violations(dqd(cfg)) == []
+    # Delays beyond the 50 ms validity happened: those commands ramped from rest.
+    assert sum(r.from_rest for r in results[1:]) >= 2
+
+
+def test_the_tick_start_time_base_breaks_it(cfg: LapctlConfig) -> None:
+    """The same run with the command stamped at the tick's start (the old time base): the
+    previous command expires on the way and the robot jumps from rest. The check above can fail."""
+    robot, _, _ = run_delayed(cfg, [0.030], 30, clock_at_tick_start=True)
+    v = robot.violations(dqd(cfg))
+    assert v and max(r for _, r in v) > 2.0
+
+
+def test_every_command_is_stamped_when_it_is_sent(cfg: LapctlConfig) -> None:
+    robot, tick, _ = run_delayed(cfg, [0.0, 0.020], 10)
+    r = tick.last
+    assert r is not None
+    assert r.valid_until_ns - r.send_ns == int(cfg.watchdog.command_valid_for_s * 1e9)
+    assert r.send_ns - r.now_ns >= 20 * MS  # after the slow stage, not at the tick's start
+    assert robot.valid_until_ns == r.valid_until_ns
+
+
+def run_scripted(cfg: LapctlConfig, ctrl: Any, ticks: int, t0: int = 10**18,
+                 keypoints: bool = True) -> tuple[list[Any], Tick, Robot]:
+    robot = Robot(cfg.robot.n_joints)
+    now_box = [t0]
+    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=lambda: now_box[0])
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    res = []
+    for k in range(ticks):
+        now = t0 + k * 10 * MS
+        now_box[0] = now
+        if keypoints or k < 5:
+            feed(tick, q, k, now)
+        else:
+            tick.offer("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=k,
+                                                            stamp_ns=now), now)
+        if k == 0:
+            tick.request("enable", None, now)
+        res.append(tick.run(now, index=k))
+    return res, tick, robot
+
+
+def test_supervisor_rules_run_without_a_router(cfg: LapctlConfig) -> None:
+    ctrl = ScriptedController(cfg)
+    ctrl.qd = np.full(cfg.robot.n_joints, 0.01)
+    res, _, _ = run_scripted(cfg, ctrl, 40, keypoints=False)
+    # Keypoints stop after tick 4: held after keypoint_timeout_s (150 ms), zero commanded.
+    first_hold = next(r for r in res if r.state is S.HOLD and r.reason.value == "keypoints_stale")
+    # The last frame came at tick 4 (40 ms); 150 ms later is tick 19 (the age's float rounding
+    # decides between 19 and 20), and not a tick earlier.
+    assert first_hold.index in (19, 20) and res[18].state is S.ACTIVE
+    assert not first_hold.command.any() and first_hold.transitions
+    assert all(not r.command.any() for r in res[first_hold.index:])
+    assert res[10].state is S.ACTIVE and res[10].command.any()
+
+
+def test_requests_are_one_table(cfg: LapctlConfig) -> None:
+    ctrl = ScriptedController(cfg)
+    _, tick, _ = run_scripted(cfg, ctrl, 3)
+    now = 2 * 10**18
+    assert not tick.request("fly", None, now).ok
+    bad = tick.request("set_strategy", "nonsense", now)
+    assert not bad.ok and "nonsense" in bad.error
+    assert tick.request("strategy", "classical", now).strategy == "classical"
+    assert tick.request("estop", None, now).state == "estop"
+    assert not tick.request("enable", None, now).ok  # latched: reset first
+    assert tick.request("reset", None, now).state == "idle" and ctrl.resets == 1
+    assert tick.counters["ctl_refused"] == 3
+
+
+def test_an_exception_in_the_controller_is_an_internal_error_not_a_solve_failure(
+    cfg: LapctlConfig,
+) -> None:
+    ctrl = Controller(cfg)
+
+    class Broken:
+        name = "broken"
+
+        def solve(self, qp: Any) -> Any:
+            raise ValueError("target behind the camera")
+
+        def reset(self) -> None:
+            return None
+
+    ctrl.ws = Broken()  # type: ignore[assignment]
+    res, tick, _ = run_scripted(cfg, ctrl, 12)
+    stepped = [r for r in res if r.output is not None and r.output.status is not CycleStatus.OK]
+    errs = [r for r in stepped if r.output is not None
+            and r.output.status is CycleStatus.INTERNAL_ERROR]
+    assert errs, [r.output.status for r in stepped if r.output is not None]
+    r = errs[-1]
+    assert r.output is not None and r.output.error == "ValueError: target behind the camera"
+    sv = tick.supervisor
+    assert sv.counters["solve_failed"] == 0 and sv.counters["internal_errors"] == len(errs)
+    assert "internal_error" in sv.reason_counts
+    assert sv.detail == "ValueError: target behind the camera" or sv.state is S.FAULT
+
+
+def test_a_real_cycle_carries_its_plan(cfg: LapctlConfig) -> None:
+    ctrl = Controller(cfg, "visionsafe")
+    res, _, _ = run_scripted(cfg, ctrl, 12)
+    ok = [r for r in res if r.output is not None and r.output.status is CycleStatus.OK]
+    assert ok
+    out = ok[-1].output
+    assert out is not None and out.plan_s_px is not None and out.plan_qd_rad_s is not None
+    assert out.plan_s_px.shape[1] == 2 and out.plan_qd_rad_s.shape[1] == cfg.robot.n_joints
+    assert out.s_horizon_px == pytest.approx(tuple(out.plan_s_px[-1]))
+    np.testing.assert_allclose(out.plan_qd_rad_s[0], out.qd, atol=1e-9)
+    fov = ok[-1].fov
+    assert fov is not None and fov.inside and fov.margin_px == pytest.approx(
+        cfg.fov.radius_px - np.hypot(out.s_px[0] - cfg.fov_center_px[0],  # type: ignore[index]
+                                     out.s_px[1] - cfg.fov_center_px[1]))  # type: ignore[index]
