@@ -82,13 +82,15 @@ class Adapter(ABC):
     Subclasses set ``name``, optionally ``Options`` (a strict pydantic model of
     ``[adapter.options]``) and ``publishes_commands`` (True when the adapter itself sends
     ``out/joint_velocity``, so the daemon does not publish a second copy), and implement the
-    ``_on_*`` hooks. Joint state reaches the daemon over Zenoh (``in/joint_state``), as from any
-    robot-side driver, not through the adapter.
+    ``_on_*`` hooks. Adapters own both directions (ros2_control's read -> update -> write): one
+    with ``reads_joint_state`` returns the robot's state from :meth:`read` each tick; for one
+    without it the daemon subscribes to ``in/joint_state`` itself.
     """
 
     name: ClassVar[str] = "adapter"
     Options: ClassVar[type[Strict]] = NoOptions
     publishes_commands: ClassVar[bool] = False
+    reads_joint_state: ClassVar[bool] = False
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         self.cfg = cfg
@@ -105,7 +107,7 @@ class Adapter(ABC):
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.message = ""
         self.counters: dict[str, int] = {
-            "writes": 0, "refused": 0, "stops": 0, "estops": 0, "errors": 0,
+            "writes": 0, "refused": 0, "stops": 0, "estops": 0, "errors": 0, "read_errors": 0,
         }
 
     # ------------------------------------------------------------------ static checks
@@ -228,6 +230,20 @@ class Adapter(ABC):
         self._on_write(qd, int(valid_until_ns))
         self.counters["writes"] += 1
 
+    def read(self) -> list[bytes]:
+        """The robot's joint states read since the last call, oldest first, as ``in/joint_state``
+        messages (schema v1, lapctl order and units, the robot's stamp): the tick checks them
+        like any input. [] when none (or not configured). Never raises: a failed read is
+        counted (``read_errors``) and gives []."""
+        if self.lifecycle is Lifecycle.UNCONFIGURED or self.lifecycle is Lifecycle.FINALIZED:
+            return []
+        try:
+            return self._on_read()
+        except Exception as e:
+            self.counters["read_errors"] += 1
+            self.message = f"read failed: {type(e).__name__}: {e}"
+            return []
+
     def stop(self) -> None:
         """Bring the robot to rest now (zero velocity). Never raises."""
         self.counters["stops"] += 1
@@ -278,6 +294,10 @@ class Adapter(ABC):
 
     def _on_activate(self) -> None:  # noqa: B027 - optional hook
         """Prepare to accept commands."""
+
+    def _on_read(self) -> list[bytes]:
+        """The joint-state messages received since the last call (adapters that read)."""
+        return []
 
     @abstractmethod
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:

@@ -138,6 +138,9 @@ class SimRunner:
         self.max_qd_rad_s = 0.0
         self.last_qd_rad_s = np.zeros(self.n)
         self.last_q_rad = np.zeros(self.n)
+        # The newest in/joint_state message and its number (one tuple: atomic under the GIL),
+        # for the in-process adapter's read().
+        self.latest_js: tuple[int, bytes] = (0, b"")
 
     # ------------------------------------------------------------------ commands
 
@@ -234,8 +237,9 @@ class SimRunner:
     def _publish(self, obs: Any, now_ns: int) -> None:
         self.last_q_rad = obs.q_rad
         self.last_qd_rad_s = obs.qd_rad_s
-        self._pub_js.put(encode_joint_state(obs.q_rad, obs.qd_rad_s, seq=self._seq_js(),
-                                            stamp_ns=now_ns))
+        js = encode_joint_state(obs.q_rad, obs.qd_rad_s, seq=self._seq_js(), stamp_ns=now_ns)
+        self.latest_js = (self.latest_js[0] + 1, js)
+        self._pub_js.put(js)
         fr = obs.keypoints
         if fr is not None:
             wall_frame = KeypointFrame(self._wall0_ns + fr.frame_stamp_ns, fr.points)
@@ -302,10 +306,13 @@ class SimRunner:
 
 
 class SimAdapter(Adapter):
-    """The simulator in-process: commands through :meth:`write`, state over Zenoh."""
+    """The simulator in-process: commands through :meth:`write`, its joint state through
+    :meth:`read` (also published on ``in/joint_state`` for observers), keypoints, instruments
+    and target over Zenoh as a vision node sends them."""
 
     name = "sim"
     Options = SimOptions
+    reads_joint_state = True
 
     @classmethod
     def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
@@ -326,6 +333,7 @@ class SimAdapter(Adapter):
         super().__init__(cfg, session)
         self.runner: SimRunner | None = None
         self._own_session: zenoh.Session | None = None
+        self._js_read = 0
 
     def _on_configure(self) -> None:
         o: SimOptions = self.options  # type: ignore[assignment]
@@ -349,6 +357,16 @@ class SimAdapter(Adapter):
             raise
         # A robot reports its state from the moment its link is up, before any command.
         self.runner.start()
+
+    def _on_read(self) -> list[bytes]:
+        r = self.runner
+        if r is None:
+            return []
+        k, js = r.latest_js
+        if k == self._js_read:
+            return []
+        self._js_read = k
+        return [js]
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
         assert self.runner is not None

@@ -2,7 +2,8 @@
 
 The driver subscribes to ``lapctl/<robot>/out/joint_velocity`` (schema v1: ``qd``,
 ``valid_until_ns``), publishes ``in/joint_state`` and halts by itself when ``valid_until_ns``
-passes without a newer command. ``stop()`` sends a zero command that is already expired.
+passes without a newer command. The adapter subscribes to ``in/joint_state`` itself and hands the
+newest message to the tick each cycle (:meth:`read`; a ring of one: the newest state counts). ``stop()`` sends a zero command that is already expired.
 With ``require_robot_alive``, the adapter is unhealthy (the supervisor faults) while the
 driver's liveliness token ``alive/<robot_node>`` is absent.
 """
@@ -40,6 +41,7 @@ class ZenohAdapter(Adapter):
     name = "zenoh"
     Options = ZenohAdapterOptions
     publishes_commands = True
+    reads_joint_state = True
 
     @classmethod
     def hardware_limits(cls, cfg: LapctlConfig, options: Strict) -> HardwareLimits:
@@ -67,6 +69,7 @@ class ZenohAdapter(Adapter):
         self.keys = keys(root_for(cfg.robot.name))
         self._pub: zenoh.Publisher | None = None
         self._alive_sub: Any = None
+        self._js_sub: Any = None
         self._robot_alive = False
         self._seq = Sequencer()
         self._zero = [0.0] * self.n
@@ -80,6 +83,8 @@ class ZenohAdapter(Adapter):
             congestion_control=zenoh.CongestionControl.DROP,
             express=False,
         )
+        self._js_sub = self.session.declare_subscriber(
+            self.keys.joint_state, zenoh.handlers.RingChannel(1))
         opts: ZenohAdapterOptions = self.options  # type: ignore[assignment]
         self._alive_sub = self.session.liveliness().declare_subscriber(
             self.keys.alive(opts.robot_node), zenoh.handlers.RingChannel(16), history=True
@@ -90,6 +95,13 @@ class ZenohAdapter(Adapter):
             raise AdapterError("zenoh adapter: not configured")
         now = time.time_ns()
         self._pub.put(encode_joint_velocity(qd, valid_until_ns, seq=self._seq(), stamp_ns=now))
+
+    def _on_read(self) -> list[bytes]:
+        sub = self._js_sub
+        if sub is None:
+            return []
+        sample = sub.try_recv()
+        return [] if sample is None else [sample.payload.to_bytes()]
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
         self._put(qd_rad_s, valid_until_ns)
@@ -112,12 +124,13 @@ class ZenohAdapter(Adapter):
         return True, ""
 
     def _on_close(self) -> None:
-        for ent in (self._alive_sub, self._pub):
+        for ent in (self._js_sub, self._alive_sub, self._pub):
             if ent is not None:
                 with contextlib.suppress(Exception):
                     ent.undeclare()
         self._pub = None
         self._alive_sub = None
+        self._js_sub = None
 
     @property
     def robot_alive(self) -> bool:

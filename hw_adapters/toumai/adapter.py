@@ -3,8 +3,10 @@
 The contract is docs/toumai-bridge.md. ``configure()`` waits for the bridge's liveliness, checks
 its ``info`` (joint names, units, limits) against the config and waits for a state;
 ``activate()`` runs the enable handshake; ``write()`` maps a lapctl command [rad/s] to bridge
-order and units and publishes it on ``bridge/cmd`` (non-blocking). Every bridge state is
-republished on ``in/joint_state`` (lapctl order, rad) with the bridge's stamp.
+order and units and publishes it on ``bridge/cmd`` (non-blocking); ``read()`` hands the newest
+bridge state to the tick as an ``in/joint_state`` message (lapctl order, rad, the bridge's
+stamp), and with ``republish_joint_state`` also puts it on ``in/joint_state`` for observers
+(from the loop's thread: the Zenoh callbacks only store it under the lock, they never put).
 
 Faults the daemon sees through :meth:`health`: bridge liveliness lost, state stale or invalid,
 enable lost, a bridge-reported fault, tracking error. While active they latch until the next
@@ -58,6 +60,7 @@ class ToumaiAdapter(Adapter):
     # The daemon keeps publishing out/joint_velocity as its record of the command; the arm
     # listens on bridge/cmd only, with the enable's session and nonce.
     publishes_commands = False
+    reads_joint_state = True
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         super().__init__(cfg, session)
@@ -87,6 +90,7 @@ class ToumaiAdapter(Adapter):
         self._state: BridgeState | None = None
         self._state_mono: float | None = None
         self._q_rad: Array | None = None
+        self._new_js: tuple[Array, Array, int] | None = None  # (q, qd, stamp) not yet read
         self._invalid_streak = 0
         self._last_invalid = ""
         self._nonce: int | None = None
@@ -296,6 +300,19 @@ class ToumaiAdapter(Adapter):
                 self.tracking.command(np.zeros(self.n) if qd_rad_s is None else qd_rad_s,
                                       stamp_ns, valid_until_ns)
 
+    def _on_read(self) -> list[bytes]:
+        with self._lock:
+            new, self._new_js = self._new_js, None
+        if new is None:
+            return []
+        q, qd, stamp = new
+        payload = encode_joint_state(q, qd, seq=self._seq_js(), stamp_ns=stamp)
+        pub = self._pub_js
+        if pub is not None:  # for observers; no lock held here
+            pub.put(payload)
+            self.counters["joint_state_republished"] += 1
+        return [payload]
+
     def _on_stop(self) -> None:
         with self._lock:
             nonce = self._nonce
@@ -452,11 +469,7 @@ class ToumaiAdapter(Adapter):
                                    f"{self.tracking.tolerance[j]:g})")
                 if problem is not None:
                     self._latch(problem)
-            pub = self._pub_js
-            if pub is not None:
-                seq = self._seq_js()
-                pub.put(encode_joint_state(q, qd, seq=seq, stamp_ns=st.stamp_ns))
-                self.counters["joint_state_republished"] += 1
+            self._new_js = (q, qd, st.stamp_ns)
 
     # ------------------------------------------------------------------ internals (no lock held)
 

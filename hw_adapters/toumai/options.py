@@ -74,7 +74,8 @@ class ToumaiOptions(Strict):
     invalid_state_limit: Annotated[int, Field(ge=1)] = 10
     # Time constant pulling the tracking reference toward the measurement [s].
     tracking_leak_s: PositiveFloat = 2.0
-    # Republish each bridge state on in/joint_state (lapctl order, rad) for the daemon.
+    # Also put each bridge state the daemon reads on in/joint_state (lapctl order, rad), for
+    # observers (monitors, recorders on other hosts); the daemon reads it from the adapter.
     republish_joint_state: bool = True
 
     @model_validator(mode="after")

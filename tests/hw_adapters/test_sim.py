@@ -151,6 +151,15 @@ def test_sim_adapter_lifecycle(cfg: LapctlConfig, net: tuple[Any, Any, int]) -> 
         a.configure()                                   # its link is up: state flows, no motion
         assert wait_until(lambda: js_sub.try_recv() is not None, 3.0)
         assert a.health() == (True, "")
+        # The adapter reads the arm's state itself: the newest message, once.
+        assert a.reads_joint_state
+        got: list[bytes] = []
+        assert wait_until(lambda: bool(got.extend(a.read())) or bool(got), 3.0)
+        env = decode_joint_state(got[-1], WireLimits.from_config(cfg))
+        assert a.runner is not None and env.body.q_rad.shape == (cfg.robot.n_joints,)
+        assert np.all(np.isfinite(env.body.q_rad))
+        k_before = a.runner.latest_js[0]
+        assert a.read() == [] or a.runner.latest_js[0] > k_before
         a.activate()
         qd = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
         a.write(qd, time.time_ns() + 100 * MS)

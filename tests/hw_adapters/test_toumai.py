@@ -318,10 +318,20 @@ def test_enable_and_commands_move_the_arm(router: tuple[zenoh.Session, str], cfg
     assert -0.13 < math.radians(moved_bridge_deg[1]) < -0.07
     assert np.abs(moved_bridge_deg[2:]).max() < 1e-9
     assert truth.mode is Mode.ENABLED and truth.faults == () and truth.rejected == 0
-    # What the daemon reads on in/joint_state: lapctl order and rad, the same arm.
-    sample = js.try_recv()
-    assert sample is not None
-    env = decode_joint_state(sample.payload.to_bytes(), WireLimits.from_config(c))
+    # What the daemon reads from the adapter: lapctl order and rad, the same arm; the same
+    # message is put on in/joint_state for observers (from read(), not from a callback).
+    read = a.read()
+    assert len(read) == 1 and a.read() == []  # the newest state, once
+    env = decode_joint_state(read[0], WireLimits.from_config(c))
+    got: list[bytes] = []
+
+    def observed() -> bool:
+        sample = js.try_recv()
+        if sample is not None:
+            got.append(bytes(sample.payload.to_bytes()))
+        return bool(got)
+
+    assert wait_for(observed, 2.0) and got[-1] == read[0]
     expect = np.radians(truth.q_arm)
     expect[1] = -expect[1] + 0.1
     np.testing.assert_allclose(env.body.q_rad, expect, atol=2e-3)

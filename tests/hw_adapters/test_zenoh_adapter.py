@@ -12,7 +12,14 @@ import zenoh
 
 from hw_adapters.zenoh_adapter import ZenohAdapter
 from lapctl.config import LapctlConfig
-from lapctl.wire import WireLimits, decode_joint_velocity, keys, root_for
+from lapctl.wire import (
+    WireLimits,
+    decode_joint_state,
+    decode_joint_velocity,
+    encode_joint_state,
+    keys,
+    root_for,
+)
 from tests.integration.netutil import client, free_port, router, wait_until
 
 
@@ -72,3 +79,27 @@ def test_commands_reach_the_driver(pair: tuple[Any, Any, LapctlConfig]) -> None:
     assert wait_until(lambda: not a.health()[0], 3.0)   # the driver died
     a.close()
     sub.undeclare()
+
+
+def test_the_adapter_reads_the_robots_joint_state(pair: tuple[Any, Any, LapctlConfig]) -> None:
+    """ros2_control's read: the newest in/joint_state from the driver, handed to the tick."""
+    r, c, cfg = pair
+    k = keys(root_for(cfg.robot.name))
+    pub = c.declare_publisher(k.joint_state)
+    a = ZenohAdapter(cfg, r)
+    assert a.read() == []                       # not configured: nothing, no exception
+    a.configure()
+    assert a.reads_joint_state
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float) + 0.01
+    got: list[bytes] = []
+    seq = iter(range(1000))
+    assert wait_until(lambda: ((pub.put(encode_joint_state(q, 0 * q, seq=next(seq),
+                                                          stamp_ns=time.time_ns()))
+                               or True) and bool(got.extend(a.read()))) or bool(got), 3.0)
+    env = decode_joint_state(got[-1], WireLimits.from_config(cfg))
+    np.testing.assert_allclose(env.body.q_rad, q)
+    time.sleep(0.05)
+    a.read()
+    assert a.read() == []                       # read once
+    a.close()
+    pub.undeclare()
