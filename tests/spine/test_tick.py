@@ -241,9 +241,10 @@ def test_a_real_cycle_carries_its_plan(cfg: LapctlConfig) -> None:
     ok = [r for r in res if r.output is not None and r.output.status is CycleStatus.OK]
     assert ok
     out = ok[-1].output
-    assert out is not None and out.plan_s_px is not None and out.plan_qd_rad_s is not None
-    assert out.plan_s_px.shape[1] == 2 and out.plan_qd_rad_s.shape[1] == cfg.robot.n_joints
-    assert out.s_horizon_px == pytest.approx(tuple(out.plan_s_px[-1]))
+    assert out is not None and out.plan_px is not None and out.plan_qd_rad_s is not None
+    assert out.plan_px.shape == (cfg.controller.horizon_np + 1, 2)
+    assert out.plan_qd_rad_s.shape[1] == cfg.robot.n_joints
+    assert out.s_horizon_px == pytest.approx(tuple(out.plan_px[-1]))
     np.testing.assert_allclose(out.plan_qd_rad_s[0], out.qd, atol=1e-9)
     fov = ok[-1].fov
     assert fov is not None and fov.inside and fov.margin_px == pytest.approx(
