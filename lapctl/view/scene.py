@@ -33,6 +33,7 @@ import foxglove.messages as fm
 
 from lapctl.config.models import LapctlConfig
 from lapctl.recorder.recorder import ChannelSpec
+from lapctl.spine.report import fov_margin_px
 from lapctl.view.feed import LogEvent, ViewSnapshot
 
 TOPIC_IMAGE = "/lapctl/image"
@@ -334,8 +335,7 @@ class ViewScene:
         h = _finite(out.h_px2)
         margin = None
         if out.s_px is not None:
-            margin = g.radius_px - math.hypot(out.s_px[0] - g.center_px[0],
-                                              out.s_px[1] - g.center_px[1])
+            margin = fov_margin_px(out.s_px, g.center_px, g.radius_px)
         return {
             "cycle": int(snap.cycle),
             "state": snap.state,

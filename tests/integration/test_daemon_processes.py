@@ -262,8 +262,12 @@ def test_estop_stops_and_reset_enable_resume(tmp_path: Path,
                                              lab: tuple[LapctlConfig, int, Any]) -> None:
     cfg, lab_port, r = lab
     port = free_port()
+    # The real EndoVis'15 motion (40.8 s): the tool still moves when the enable after the reset
+    # comes, even on a loaded machine where each `lapctl ctl` takes seconds (paper-sim's 20 s
+    # script could be over by then, leaving nothing to follow).
     cfg_path = write_config(tmp_path, "run", (
-        f'[zenoh]\nlisten = ["{endpoint(port)}"]\nconnect = ["{endpoint(lab_port)}"]\n'))
+        f'[zenoh]\nlisten = ["{endpoint(port)}"]\nconnect = ["{endpoint(lab_port)}"]\n'
+        '[sim]\nscenario = "endovis-replay"\n'))
     k = keys(root_for(cfg.robot.name))
     lim = WireLimits.from_config(cfg)
     cmds = Watch(r, k.joint_velocity, lambda b: decode_joint_velocity(b, lim))
