@@ -127,6 +127,7 @@ class LoopRun:
             "statuses": dict(self.statuses),
             "slack_used": self.slack_used,
             "solve_failed": self.ctl.counters["solve_failed"],
+            "fault_recoveries": self.loop.recoveries,
         }
 
 

@@ -131,6 +131,7 @@ class BenchNode:
         self.work_ns: list[int] = []
         self.active = 0
         self.ticks = 0
+        self.recoveries = 0
         self._seq_js = 0
         self._seq_kp = 0
         self._qd = np.zeros(cfg.robot.n_joints)
@@ -158,6 +159,10 @@ class BenchNode:
                 self._seq_kp += 1
         if self.ticks == 0:
             t.request("enable", None, now)
+        elif t.supervisor.latched:  # as SceneLoop: reset and go on measuring, counted
+            t.request("reset", None, now)
+            t.request("enable", None, now)
+            self.recoveries += 1
         seq = self.arm.seq
         res = t.run(now, index=self.ticks)
         self._qd = self.arm.running_at(res.send_ns)
@@ -216,6 +221,7 @@ class BenchNode:
             "pauses_over_5ms": int(pause.sum()),
             "skipped_deadlines": self.clock.skipped,
             "active_share": round(self.active / max(self.ticks, 1), 4),
+            "fault_recoveries": self.recoveries,
         }
 
 

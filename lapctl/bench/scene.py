@@ -133,7 +133,11 @@ class SceneArm:
 class SceneLoop:
     """The shared tick (:class:`lapctl.spine.Tick`) closed over a :class:`CircleScene`, in sim
     time: each :meth:`step` offers the joint state and the due frames as wire messages, runs the
-    tick (autonomy enabled at the first step) and moves the arm one period with what it runs."""
+    tick (autonomy enabled at the first step) and moves the arm one period with what it runs.
+
+    A latched fault (e.g. solves over the wall-clock budget on a loaded machine, ten in a row)
+    is reset and autonomy enabled again at the next step, as an operator would, so a benchmark
+    keeps measuring; counted in ``recoveries``."""
 
     def __init__(self, cfg: LapctlConfig, controller: ControllerPort, scene: CircleScene,
                  publish: Callable[[bytes], None] | None = None) -> None:
@@ -148,6 +152,7 @@ class SceneLoop:
         self._seq_js = 0
         self._seq_kp = 0
         self._qd = np.zeros(cfg.robot.n_joints)
+        self.recoveries = 0
 
     def step(self) -> TickResult:
         """One tick at sim time ``k / rate_hz``, then the arm moves for one period."""
@@ -162,6 +167,10 @@ class SceneLoop:
             self._seq_kp += 1
         if self.k == 0:
             t.request("enable", None, now)
+        elif t.supervisor.latched:
+            t.request("reset", None, now)
+            t.request("enable", None, now)
+            self.recoveries += 1
         res = t.run(now, index=self.k)
         self._qd = self.arm.running_at(now)
         self.scene.apply(self._qd, self.dt_ns * 1e-9)
