@@ -371,14 +371,14 @@ class Daemon:
         with contextlib.suppress(Exception):
             self.tick.counters["cycle_errors"] += 1
             self.tick.last_error = err
-        self._zero(now_ns)
+        self._zero(now_ns, err)
         with contextlib.suppress(Exception):
             self.tick.supervisor.note_cycle_error(now_ns, err)
         self._ratelog.log(logging.ERROR, "cycle", f"cycle error (zero velocity sent): {e!r}")
 
-    def _zero(self, now_ns: int) -> None:
+    def _zero(self, now_ns: int, error: str = "") -> None:
         """Zero velocity to the adapter (the tick's zero path) and on ``out/joint_velocity``."""
-        send_ns, valid_until, _ = self.tick.zero(now_ns)
+        send_ns, valid_until, _ = self.tick.zero(now_ns, error)
         try:
             if self._pub_cmd is not None:
                 self._pub_cmd.put(encode_joint_velocity(

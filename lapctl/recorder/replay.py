@@ -53,9 +53,14 @@ class Tick:
     cycle: dict[str, Any] | None = None
 
     @property
-    def failed(self) -> bool:
-        """A tick that ended in an exception: a zero command from the zero path, no cycle."""
+    def stop(self) -> bool:
+        """A zero command from the zero path without a cycle (a stop, or a failed tick)."""
         return self.cycle is None and self.command is not None and bool(self.command.get("zero"))
+
+    @property
+    def failed(self) -> bool:
+        """A tick that ended in an exception: a zero-path command with its ``error``."""
+        return self.stop and bool(self.command and self.command.get("error"))
 
 
 def _cycle_index(msg: Any) -> int | None:
@@ -269,12 +274,13 @@ class Replayer:
                 rep.first_stamp_ns = stamp
             self._event(ch, stamp, msg)
         cyc, cmd = t.cycle, t.command
-        if t.failed:
+        if t.stop:
             assert cmd is not None
-            rep.cycles_failed += 1
-            self.spine.zero(t.command_stamp_ns)
-            self.spine.supervisor.note_cycle_error(t.command_stamp_ns,
-                                                   str(cmd.get("error", "recorded cycle error")))
+            err = str(cmd.get("error", ""))
+            self.spine.zero(t.command_stamp_ns, err)
+            if t.failed:
+                rep.cycles_failed += 1
+                self.spine.supervisor.note_cycle_error(t.command_stamp_ns, err)
             return
         if cyc is None or not isinstance(cyc.get("now_ns"), int):
             if cmd is not None:

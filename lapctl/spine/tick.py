@@ -362,7 +362,7 @@ class Tick:
         with contextlib.suppress(Exception):
             self.counters["cycle_errors"] += 1
             self.last_error = err
-        send_ns, valid_until, wrote = self.zero(now_ns)
+        send_ns, valid_until, wrote = self.zero(now_ns, err)
         with contextlib.suppress(Exception):
             self.supervisor.note_cycle_error(now_ns, err)
         self._ratelog.log(logging.ERROR, "cycle", f"cycle error (zero velocity sent): {e!r}")
@@ -373,8 +373,9 @@ class Tick:
             command=self._zero.copy(), wrote=wrote, from_rest=True, late=late, stalled=stalled,
             transitions=tuple(self._tick_transitions), error=err)
 
-    def zero(self, now_ns: int) -> tuple[int, int, bool]:
-        """Send zero velocity to the adapter (recorded); never raises.
+    def zero(self, now_ns: int, error: str = "") -> tuple[int, int, bool]:
+        """Send zero velocity to the adapter (recorded, with ``error``: the exception that ended
+        the tick, "" for a stop such as the shutdown's); never raises.
 
         Returns ``(send_ns, valid_until_ns, written)``.
         """
@@ -397,9 +398,12 @@ class Tick:
             self.controller.note_applied(self._zero, send_ns)
         if self.recorder is not None:
             with contextlib.suppress(Exception):
-                self._record("out/joint_velocity", send_ns, {
+                msg: dict[str, object] = {
                     "cycle": self._index - 1, "qd": [0.0] * self.n,
-                    "valid_until_ns": valid_until, "stamp_ns": send_ns, "zero": True})
+                    "valid_until_ns": valid_until, "stamp_ns": send_ns, "zero": True}
+                if error:
+                    msg["error"] = error
+                self._record("out/joint_velocity", send_ns, msg)
         return send_ns, valid_until, wrote
 
     # ------------------------------------------------------------------ recorder

@@ -25,6 +25,14 @@ S = SupervisorState
 MS = 1_000_000
 
 
+@pytest.fixture()
+def free(cfg: LapctlConfig) -> LapctlConfig:
+    """The default config without its trocar: the scripted commands are arbitrary joint motions
+    (the safety filter would refuse those that lever the port)."""
+    return cfg.model_copy(update={"robot": cfg.robot.model_copy(
+        update={"rcm": "none", "trocar": None})})
+
+
 class Robot:
     """What a robot runs: the newest command from its arrival until its validity ends."""
 
@@ -127,33 +135,33 @@ def dqd(cfg: LapctlConfig) -> np.ndarray:
 
 @pytest.mark.parametrize("pattern", ["sweep", "random"])
 def test_a_write_delayed_0_to_60_ms_never_breaks_the_acceleration_limit(
-    cfg: LapctlConfig, pattern: str
+    free: LapctlConfig, pattern: str
 ) -> None:
     if pattern == "sweep":
         delays = [d * 1e-3 for d in (0, 10, 20, 30, 40, 45, 50, 55, 60, 30, 25, 5)]
     else:
         delays = list(np.random.default_rng(3).uniform(0.0, 0.060, 40))
-    robot, _, results = run_delayed(cfg, delays, 50)
+    robot, _, results = run_delayed(free, delays, 50)
     moving = [new for _, _, new in robot.log if new.any()]
     assert len(moving) > 20  # the arm was commanded to move most of the time
-    assert robot.violations(dqd(cfg)) == []
+    assert robot.violations(dqd(free)) == []
     # Delays beyond the 50 ms validity happened: those commands ramped from rest.
     assert sum(r.from_rest for r in results[1:]) >= 2
 
 
-def test_the_tick_start_time_base_breaks_it(cfg: LapctlConfig) -> None:
+def test_the_tick_start_time_base_breaks_it(free: LapctlConfig) -> None:
     """The same run with the command stamped at the tick's start (the old time base): the
     previous command expires on the way and the robot jumps from rest. The check above can fail."""
-    robot, _, _ = run_delayed(cfg, [0.030], 30, clock_at_tick_start=True)
-    v = robot.violations(dqd(cfg))
+    robot, _, _ = run_delayed(free, [0.030], 30, clock_at_tick_start=True)
+    v = robot.violations(dqd(free))
     assert v and max(r for _, r in v) > 2.0
 
 
-def test_every_command_is_stamped_when_it_is_sent(cfg: LapctlConfig) -> None:
-    robot, tick, _ = run_delayed(cfg, [0.0, 0.020], 10)
+def test_every_command_is_stamped_when_it_is_sent(free: LapctlConfig) -> None:
+    robot, tick, _ = run_delayed(free, [0.0, 0.020], 10)
     r = tick.last
     assert r is not None
-    assert r.valid_until_ns - r.send_ns == int(cfg.watchdog.command_valid_for_s * 1e9)
+    assert r.valid_until_ns - r.send_ns == int(free.watchdog.command_valid_for_s * 1e9)
     assert r.send_ns - r.now_ns >= 20 * MS  # after the slow stage, not at the tick's start
     assert robot.valid_until_ns == r.valid_until_ns
 
@@ -179,10 +187,10 @@ def run_scripted(cfg: LapctlConfig, ctrl: Any, ticks: int, t0: int = 10**18,
     return res, tick, robot
 
 
-def test_supervisor_rules_run_without_a_router(cfg: LapctlConfig) -> None:
-    ctrl = ScriptedController(cfg)
-    ctrl.qd = np.full(cfg.robot.n_joints, 0.01)
-    res, _, _ = run_scripted(cfg, ctrl, 40, keypoints=False)
+def test_supervisor_rules_run_without_a_router(free: LapctlConfig) -> None:
+    ctrl = ScriptedController(free)
+    ctrl.qd = np.full(free.robot.n_joints, 0.01)
+    res, _, _ = run_scripted(free, ctrl, 40, keypoints=False)
     # Keypoints stop after tick 4: held after keypoint_timeout_s (150 ms), zero commanded.
     first_hold = next(r for r in res if r.state is S.HOLD and r.reason.value == "keypoints_stale")
     # The last frame came at tick 4 (40 ms); 150 ms later is tick 19 (the age's float rounding
@@ -193,9 +201,9 @@ def test_supervisor_rules_run_without_a_router(cfg: LapctlConfig) -> None:
     assert res[10].state is S.ACTIVE and res[10].command.any()
 
 
-def test_requests_are_one_table(cfg: LapctlConfig) -> None:
-    ctrl = ScriptedController(cfg)
-    _, tick, _ = run_scripted(cfg, ctrl, 3)
+def test_requests_are_one_table(free: LapctlConfig) -> None:
+    ctrl = ScriptedController(free)
+    _, tick, _ = run_scripted(free, ctrl, 3)
     now = 2 * 10**18
     assert not tick.request("fly", None, now).ok
     bad = tick.request("set_strategy", "nonsense", now)
