@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from lapctl.safety.states import FAULT_REASONS, SupervisorState
 
 if TYPE_CHECKING:
+    from lapctl.controller.types import CycleOutput
     from lapctl.spine.tick import Tick, TickResult
 
 _FAULT_NAMES = frozenset(r.value for r in FAULT_REASONS)
@@ -73,17 +74,63 @@ def judge_fov(s_px: tuple[float, float] | None, h_px2: float, center_px: ArrayLi
                         h_px2 if math.isfinite(h_px2) else None)
 
 
+#: The classes of one point in one engaged tick, in report order (issue 13): ``fresh_*`` when
+#: a camera frame measured it within ``estimator.fresh_s``, ``predicted_*`` when the filter is
+#: coasting or runs on kinematics only (not confirmed), ``lost`` without an estimate.
+FOV_CLASSES = ("fresh_inside", "fresh_outside", "predicted_inside", "predicted_outside", "lost")
+#: The tracked point's name in the per-point tally (the virtual point, or the one tip).
+TRACKED = "vp"
+
+
+def fov_class(
+    s_px: tuple[float, float] | None, fresh: bool, center_px: ArrayLike, radius_px: float
+) -> str:
+    """The class (:data:`FOV_CLASSES`) of one point's estimate in one tick."""
+    if s_px is None or not (math.isfinite(s_px[0]) and math.isfinite(s_px[1])):
+        return "lost"
+    ins = inside_fov(fov_margin_px(s_px, center_px, radius_px))
+    return ("fresh_" if fresh else "predicted_") + ("inside" if ins else "outside")
+
+
+def tick_fov_classes(
+    out: CycleOutput, center_px: ArrayLike, radius_px: float, tips: tuple[str, ...] = ()
+) -> dict[str, str]:
+    """``{point: class}`` of one controller output: :data:`TRACKED` and every tip of ``tips``
+    (``lost`` when it has no estimate this tick) or that the output reports."""
+    res = {TRACKED: fov_class(out.s_px, out.vp_fresh, center_px, radius_px)}
+    for tid in dict.fromkeys((*tips, *out.tips_px)):
+        res[tid] = fov_class(out.tips_px.get(tid), out.tips_fresh.get(tid, False),
+                             center_px, radius_px)
+    return res
+
+
 class FovTally:
     """Counts ticks with an estimate while autonomy is on (``active`` / ``hold``) and how many
-    of them had it inside the FoV: the controller's own (estimated) FoVSR."""
+    of them had it inside the FoV: the controller's own (estimated) FoVSR; and, the honest
+    self-report, every engaged tick per point (tracked point and each tip) by
+    :data:`FOV_CLASSES`: only ``fresh_inside`` is confirmed in view."""
 
-    def __init__(self) -> None:
+    def __init__(
+        self, tips: tuple[str, ...] = (), center_px: ArrayLike = (0.0, 0.0),
+        radius_px: float = 0.0,
+    ) -> None:
         self.seen = 0
         self.inside = 0
+        self.tips = tips  # the tracked tips (each counted every tick, lost or not)
+        self._c = np.asarray(center_px, dtype=float)
+        self._r = float(radius_px)
+        self.counts: dict[str, dict[str, int]] = {}
 
-    def add(self, j: FovJudgement | None, engaged: bool) -> None:
-        """Count one tick's judgement (ignored without an estimate or autonomy)."""
-        if j is None or not engaged:
+    def add(self, j: FovJudgement | None, engaged: bool, out: CycleOutput | None = None) -> None:
+        """Count one tick's judgement (ignored without an estimate or autonomy) and, with the
+        controller's output, each point's class (a tick without output is ``lost``)."""
+        if not engaged:
+            return
+        classes = (tick_fov_classes(out, self._c, self._r, self.tips) if out is not None
+                   else dict.fromkeys((TRACKED, *self.tips), "lost"))
+        for point, cls in classes.items():
+            self.counts.setdefault(point, dict.fromkeys(FOV_CLASSES, 0))[cls] += 1
+        if j is None:
             return
         self.seen += 1
         self.inside += int(j.inside)
@@ -92,6 +139,22 @@ class FovTally:
     def rate(self) -> float | None:
         """Inside / seen (None before the first counted tick)."""
         return self.inside / self.seen if self.seen else None
+
+    def points(self) -> dict[str, dict[str, float | int | None]]:
+        """Per point: ``ticks``, ``fovsr_fresh`` (fresh_inside / ticks: confirmed in view),
+        ``predicted_inside_share``, ``fresh_share`` and the raw class counts."""
+        out: dict[str, dict[str, float | int | None]] = {}
+        for point, row in self.counts.items():
+            n = sum(row.values())
+            fresh = row["fresh_inside"] + row["fresh_outside"]
+            out[point] = {
+                "ticks": n,
+                "fovsr_fresh": row["fresh_inside"] / n if n else None,
+                "predicted_inside_share": row["predicted_inside"] / n if n else None,
+                "fresh_share": fresh / n if n else None,
+                **row,
+            }
+        return out
 
 
 def _ms(age_s: float) -> float | None:
@@ -197,6 +260,7 @@ def run_summary(
         "state": sv.state.value,
         "strategy": tick.controller.strategy,
         "fovsr_estimated": tick.fov_tally.rate,
+        "fov_points": tick.fov_tally.points(),
         "fovsr": adapter_summary.get("fovsr"),
         "adapter": dict(adapter_summary),
         "inputs": tick.inputs.snapshots(),
@@ -253,6 +317,15 @@ def summary_text(summary: Mapping[str, Any]) -> str:
     if est is not None:
         parts.append(f"{100.0 * float(est):.2f}% (estimated)")
     lines.append(f"FoVSR        {', '.join(parts) if parts else 'n/a'}")
+    # In view on a fresh camera measurement only; predicted (coasting, kinematics) beside it.
+    for point, row in (summary.get("fov_points") or {}).items():
+        fr, pr = row.get("fovsr_fresh"), row.get("predicted_inside_share")
+        if fr is None:
+            continue
+        lines.append(
+            f"  {point:<10} in view (fresh) {100.0 * float(fr):.2f}%, inside but predicted "
+            f"{100.0 * float(pr or 0.0):.2f}%, lost {row.get('lost', 0)} ticks"
+        )
     faults = summary.get("fault_reasons", {})
     lines.append(
         f"faults       {summary.get('faults', 0)}"

@@ -167,9 +167,12 @@ class Tick:
                                               lookahead_s=wd.command_valid_for_s)
         self.inputs = Inputs(cfg, controller, record=self._record if recorder else None)
         self.times = StageTimes()
-        self.fov_tally = FovTally()
         self._c_px = np.asarray(cfg.fov_center_px, dtype=float)
         self._r_px = cfg.fov.radius_px
+        est = cfg.estimator
+        self.fov_tally = FovTally(
+            tuple(est.tools) if est.tracked == "virtual" else (), self._c_px, self._r_px
+        )
         self._check = CycleCheck()
         self._zero = np.zeros(self.n)
         self._ratelog = RateLimitedLog(_log, 1.0)
@@ -288,7 +291,9 @@ class Tick:
         if js is not None:
             out = self.controller.step(js.q_rad, now_ns, js.qd_rad_s)
             fov = judge_fov(out.s_px, out.h_px2, self._c_px, self._r_px)
-            self.fov_tally.add(fov, sv.engaged)
+            self.fov_tally.add(fov, sv.engaged, out)
+        else:
+            self.fov_tally.add(None, sv.engaged)
         t2 = pc()
         stage["controller"] = (t2 - t1) / 1e3
 
