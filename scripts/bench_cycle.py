@@ -10,6 +10,7 @@ One BLAS thread, as the daemon (lapctl.daemon.app.limit_blas_threads). The full 
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
 from pathlib import Path
 
@@ -39,7 +40,11 @@ def main() -> int:
             print(f"{p:20s} {s:9s} {c['p50']:9.1f} {c['p99']:9.1f} {c['max']:9.1f}  "
                   f"{r['active_share']:.0%}")
     if args.profile:
-        from pyinstrument import Profiler
+        try:
+            from pyinstrument import Profiler
+        except ImportError:
+            print("--profile needs pyinstrument: pip install '.[bench]'", file=sys.stderr)
+            return 2
 
         run = cyc.make_run(cfg, "visionsafe_enhanced", "daqp", cyc.gp_offline_set(cfg), None,
                            seed=0, record=False)
