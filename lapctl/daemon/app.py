@@ -111,8 +111,8 @@ def setup_logging(level: str = "INFO") -> None:
 
 def limit_blas_threads() -> None:
     """One BLAS thread in this process: a 6-joint QP gains nothing from threads, and OpenBLAS
-    threads spinning on 2 shared cores made the controller cycle 40x slower (measured:
-    p50 20 ms against 0.5 ms). Works after numpy is imported (threadpoolctl)."""
+    threads spinning on 2 shared cores made the controller cycle about 70x slower
+    (docs/performance.md, "BLAS threads"). Works after numpy is imported (threadpoolctl)."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover - a declared dependency
