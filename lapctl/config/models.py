@@ -46,7 +46,7 @@ class Strict(BaseModel):
 
 
 class TrocarConfig(Strict):
-    """The port the scope passes through (DESIGN section 13, docs/method.md "Trocar").
+    """The port the scope passes through (docs/method.md section 10, "Trocar").
 
     ``p_in_base_m``: the trocar point in ``base`` [m] (``lapctl calibrate trocar`` estimates it).
     ``shaft_axis_in_camera``: the scope shaft's direction in ``camera`` (hand-eye calibration;

@@ -1,4 +1,4 @@
-"""Trocar calibration: the point nearest to every recorded shaft line (DESIGN section 13).
+"""Trocar calibration: the point nearest to every recorded shaft line (docs/method.md section 10).
 
 With the scope pivoted by hand in the port, every shaft line ``p_k + t z_k`` (camera origin and
 shaft direction from the joint states through the arm's model) passes near the trocar point.

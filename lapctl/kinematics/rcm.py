@@ -1,4 +1,4 @@
-"""Remote centre of motion: the scope's shaft against the trocar point (DESIGN section 13).
+"""Remote centre of motion: the scope's shaft against the trocar point (docs/method.md section 10).
 
 The shaft is the line through the camera origin ``p_c`` along ``z = R_camera_in_base a``, with
 ``a`` the shaft axis in ``camera`` (hand-eye calibration). With the trocar point ``p_t`` (base)

@@ -18,7 +18,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class RcmParams:
-    """Software-RCM rows (DESIGN section 13): limits in mm, the slack's weights per mm (mm^2)."""
+    """Software-RCM rows (docs/method.md section 10): limits in mm, the slack's weights per mm (mm^2)."""
 
     tolerance_mm: float         # |e_i| bound at every prediction step
     insertion_min_mm: float

@@ -1,4 +1,4 @@
-"""Software-RCM rows of the VPC QP (DESIGN section 13, docs/method.md "Trocar").
+"""Software-RCM rows of the VPC QP (docs/method.md section 10, "Trocar").
 
 Per prediction step i = 1..Np the RCM error is linearized at ``q0``:
 ``e_i = e_0 + J_e dq_i``, ``d_i = d_0 + J_d dq_i`` with ``dq_i = A_q[i] U`` (the joint map of
