@@ -154,7 +154,7 @@ class Controller:
             est.accel_std_px_s2 / self.f,
             est.initial_velocity_std_px_s / self.f,
         )
-        # Virtual point of several tips: one filter per tip (DESIGN section 5, issue 13).
+        # Virtual point of several tips: one filter per tip (docs/method.md section 5, issue 13).
         self.virtual = est.tracked == "virtual"
         self.tracker = TipTracker(
             list(est.tools), est.max_tips,

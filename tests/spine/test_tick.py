@@ -1,6 +1,6 @@
 """The shared tick without Zenoh: time base of a command, supervisor rules, requests, errors.
 
-The robot double models what a robot side does with a command (DESIGN section 7): it runs it
+The robot double models what a robot side does with a command (docs/method.md section 7): it runs it
 from its arrival (the ``write`` call, on the real clock) until its ``valid_until_ns``, then
 halts. Each test checks what the robot would run, not only what the tick returns.
 """
