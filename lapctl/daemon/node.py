@@ -32,7 +32,7 @@ from lapctl.controller.types import CycleOutput
 from lapctl.daemon.sdnotify import Notifier
 from lapctl.daemon.stall import StallWatchdog
 from lapctl.exceptions import LapctlError
-from lapctl.safety import SafetyFilter, Supervisor, SupervisorState, Transition
+from lapctl.safety import SafetyFilter, Supervisor, Transition
 from lapctl.security.audit import AuditLog, Caller, caller_from_query
 from lapctl.spine import CHANNELS, KEYPOINT_RING, Tick, TickResult
 from lapctl.spine.clock import FixedRateClock
@@ -508,10 +508,7 @@ class Daemon:
 
     def _on_transition(self, t: Transition) -> None:
         if self.view is not None:
-            level = "error" if t.new in (SupervisorState.FAULT, SupervisorState.ESTOP) else (
-                "warning" if t.new is SupervisorState.HOLD else "info")
-            text = f"{t.old.value} -> {t.new.value} ({t.reason.value})"
-            self.view.feed.event(t.stamp_ns, level, text + (f": {t.detail}" if t.detail else ""))
+            self.view.feed.transition(t)
         if self._started:
             self.publish_status(t.stamp_ns)
 

@@ -26,7 +26,7 @@ from lapctl.exceptions import ConfigError
 from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
-from lapctl.spine import Tick
+from lapctl.spine import Tick, TickResult
 from lapctl.wire.encode import (
     encode_instruments,
     encode_joint_state,
@@ -37,8 +37,8 @@ from lapctl.wire.messages import CycleStatus, KeypointFrame
 
 Array = NDArray[np.float64]
 
-Observer = Callable[[int, int, CycleOutput, KeypointFrame | None, Array], None]
-"""Called after each cycle: ``(cycle, now_ns, out, latest keypoints, command [rad/s])``."""
+Observer = Callable[[int, int, TickResult, KeypointFrame | None, Array], None]
+"""Called after each tick: ``(cycle, now_ns, tick result, latest keypoints, command [rad/s])``."""
 ObserverRun = AbstractContextManager[Observer]
 
 _STATUS_CODES = {s: i for i, s in enumerate(CycleStatus)}
@@ -261,8 +261,8 @@ def run_closed_loop(
     ``lapctl run`` on the sim does), and the plant advances one loop period with what the arm
     runs (the command while valid, else zero). The controller runs under
     :func:`lockstep_config` (no wall-clock budget), so a run is a function of the seed.
-    ``observer`` (the live view of ``lapctl eval --view``) is called after each stepped cycle
-    with ``(cycle, now_ns, out, latest keypoints, command)``.
+    ``observer`` (the live view of ``lapctl eval --view``) is called after each tick with
+    ``(cycle, now_ns, tick result, latest keypoints, command)``.
     """
     plant = SimPlant(cfg, scenario, seed, nominal=nominal)
     oracle = plant.oracle_residual if strategy in EVAL_VARIANTS else None
@@ -328,10 +328,10 @@ def run_closed_loop(
             tr.s_true_px[k] = obs.true_s_px
         for tool, s in obs.true_tips_px.items():
             tr.tips_px[tool][k] = s
+        if observer is not None:
+            last_kp = obs.keypoints if obs.keypoints is not None else last_kp
+            observer(k, now_ns, res, last_kp, qd)
         if out is not None:
-            if observer is not None:
-                last_kp = obs.keypoints if obs.keypoints is not None else last_kp
-                observer(k, now_ns, out, last_kp, qd)
             if out.s_px is not None:
                 tr.s_est_px[k] = out.s_px
             if out.s_next_px is not None:

@@ -266,12 +266,14 @@ class Tick:
         raises: an exception sends zero and is in ``TickResult.error``."""
         idx = self._index if index is None else index
         self._index = idx + 1
-        self._tick_transitions = []
         self.counters["cycles"] += 1
         try:
             res = self._run(now_ns, idx, late, stalled)
         except Exception as e:
             res = self._failed(now_ns, idx, late, stalled, e)
+        # Cleared after the result took them: a request between two ticks (ctl, enable at
+        # start) is reported with the next tick's result rather than lost.
+        self._tick_transitions = []
         self.last = res
         return res
 

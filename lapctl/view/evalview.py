@@ -21,8 +21,9 @@ from typing import Any
 import foxglove
 
 from lapctl.config.models import LapctlConfig
-from lapctl.controller.types import CycleOutput, KeypointFrame
+from lapctl.controller.types import KeypointFrame
 from lapctl.eval.runner import Array, Job, Observer
+from lapctl.spine import TickResult
 from lapctl.view.feed import ViewFeed
 from lapctl.view.scene import ViewGeometry, ViewScene
 from lapctl.view.server import FoxgloveSink, ViewPublisher, start_websocket, view_url
@@ -84,11 +85,16 @@ class EvalView:
         feed.event(t0_ns, "info", f"eval run {run_name(job)}")
         pub.publish_events()
 
-        def observer(k: int, now_ns: int, out: CycleOutput, kp: KeypointFrame | None,
+        def observer(k: int, now_ns: int, res: TickResult, kp: KeypointFrame | None,
                      qd: Array) -> None:
-            if not feed.due(now_ns):
+            for t in res.transitions:
+                feed.transition(t, t0_ns + t.stamp_ns)
+            out = res.output
+            if out is None or not feed.due(now_ns):
+                if feed.events:
+                    pub.publish_events()
                 return
-            feed.put(t0_ns + now_ns, k, out, kp, qd, "eval", job.strategy,
+            feed.put(t0_ns + now_ns, k, out, kp, qd, res.state.value, job.strategy,
                      float(out.stage_us.get("total", 0.0)), 0.0)
             pub.step()
             if self.realtime:

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lapctl.controller.types import CycleOutput, KeypointFrame
+from lapctl.safety.states import SupervisorState, Transition
 
 Array = NDArray[np.float64]
 EVENTS_MAX = 256
@@ -88,6 +89,15 @@ class ViewFeed:
                                    state, strategy, cycle_us, period_error_us)
         self.offered += 1
         self.wake.set()
+
+    def transition(self, t: Transition, stamp_ns: int | None = None) -> None:
+        """Queue a supervisor transition as a log line: ``active -> hold (reason): detail`` at
+        level error (to fault, estop), warning (to hold) or info."""
+        level = "error" if t.new in (SupervisorState.FAULT, SupervisorState.ESTOP) else (
+            "warning" if t.new is SupervisorState.HOLD else "info")
+        text = f"{t.old.value} -> {t.new.value} ({t.reason.value})"
+        self.event(t.stamp_ns if stamp_ns is None else stamp_ns, level,
+                   text + (f": {t.detail}" if t.detail else ""))
 
     def event(self, stamp_ns: int, level: str, text: str) -> None:
         """Queue a log line (bounded; the oldest goes when full)."""

@@ -70,6 +70,7 @@ def test_eval_record_writes_an_mcap_per_run_with_the_view_channels(tmp_path: Pat
         assert counts[TOPIC_PLOTS] == 90 and counts[TOPIC_ANNOTATIONS] == 90
         anns = [(sch, m) for sch, _, m in reader.iter_messages(topics=[TOPIC_ANNOTATIONS])]
         plots = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=[TOPIC_PLOTS])]
+        logs = [(sch, m) for sch, _, m in reader.iter_messages(topics=["/lapctl/log"])]
     sch = anns[-1][0]
     ann = decoder(sch.name, sch.data).FromString(anns[-1][1].data)
     assert len(ann.circles) >= 3  # FoV, comfort, the instrument's uncertainty, ...
@@ -78,6 +79,11 @@ def test_eval_record_writes_an_mcap_per_run_with_the_view_channels(tmp_path: Pat
     assert {b - a for a, b in itertools.pairwise(stamps)} == {30_000_000, 40_000_000}
     assert {p["strategy"] for p in plots} == {"visionsafe_enhanced"}
     assert any(p["status"] in ("ok", "inactive") for p in plots)
+    # The shared tick's supervisor runs in eval: its state and transitions are in the view.
+    assert "active" in {p["state"] for p in plots}
+    texts = [decoder(sch.name, sch.data).FromString(m.data).message for sch, m in logs]
+    assert texts[0].startswith("eval run visionsafe_enhanced-seed0")
+    assert any(t.startswith("idle -> active") for t in texts)
 
 
 def test_eval_view_streams_a_run_live_in_real_time(tmp_path: Path) -> None:
