@@ -124,5 +124,5 @@ def test_eval_view_streams_a_run_live_in_real_time(tmp_path: Path) -> None:
     plots = [json.loads(p) for _, _, p in rx.messages[TOPIC_PLOTS]]
     assert len(plots) >= 0.6 * 30 * 4.0
     assert {p["strategy"] for p in plots} == {"visionsafe_enhanced"}
-    assert len(rx.messages[TOPIC_ANNOTATIONS]) == len(plots)
+    assert abs(len(rx.messages[TOPIC_ANNOTATIONS]) - len(plots)) <= 2  # subscribed one by one
     assert rx.server_info["capabilities"] == []
