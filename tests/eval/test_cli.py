@@ -53,3 +53,13 @@ def test_eval_bad_scenario_exit_code(tmp_path: Path) -> None:
     assert p.returncode == 2
     assert "unknown scenario 'nope'" in p.stderr
     assert p.stdout == ""
+
+
+def test_eval_sweep_bad_scales_exit_code(tmp_path: Path) -> None:
+    p = _lapctl("eval", "--sweep", "--scenario", "paper-sim", "--scales", "0,x",
+                "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2
+    assert "--scales" in p.stderr
+    p = _lapctl("eval", "--sweep", "--scenario", "paper-sim", "--scales", "-1",
+                "--out", str(tmp_path), cwd=tmp_path)
+    assert p.returncode == 2 and ">= 0" in p.stderr

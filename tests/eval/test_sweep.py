@@ -50,3 +50,22 @@ def test_sweep_grid_runs_each_cell_and_one_nominal_twin_per_seed() -> None:
     doc = res.summary()
     assert len(doc["rows"]) == 4
     assert "## Where visionsafe breaches the FoV" in sweep.sweep_markdown(res)
+
+
+def test_breach_check_applies_the_target() -> None:
+    def row(fovsr: float, avss: float) -> list[dict[str, float]]:
+        return [{"fovsr": fovsr, "avss": avss, "rmse": 0.1}]
+
+    per = {
+        (1.0, True, "visionsafe"): row(1.0, 0.0),              # no breach: not checked
+        (1.0, True, "visionsafe_enhanced"): row(1.0, 0.0),
+        (2.0, True, "visionsafe"): row(0.99, 1e-3),            # breach
+        (2.0, True, "visionsafe_enhanced"): row(0.9995, 5e-5),  # >= 99.9% and 20x lower: met
+        (3.0, True, "visionsafe"): row(0.999, 1e-3),           # AVSS > 0: breach
+        (3.0, True, "visionsafe_enhanced"): row(0.9995, 2e-4),  # only 5x lower: missed
+    }
+    res = sweep.SweepResult("x", [1.0, 2.0, 3.0], [True], ["visionsafe", "visionsafe_enhanced"],
+                            [0], per)
+    checks = sweep.breach_check(res)
+    assert [(c["scale"], c["met"]) for c in checks] == [(2.0, True), (3.0, False)]
+    assert "MISSED" in sweep.sweep_markdown(res)
