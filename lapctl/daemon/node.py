@@ -121,7 +121,7 @@ class Daemon:
         self.tick = Tick(cfg, controller=controller, adapter=adapter, recorder=recorder,
                          clock=self._command_clock, on_transition=self._on_transition)
         self._now0_ns = 0
-        self._wall0_ns = 0
+        self._virtual = False
         self._subs: dict[str, Any] = {}
 
         # Publishers and entities (declared in start()).
@@ -319,9 +319,9 @@ class Daemon:
         publish. Never raises; returns the tick's result (None when polling failed)."""
         t0 = time.perf_counter_ns()
         self.stall.kick()
-        self._wall0_ns = time.time_ns()
+        self._virtual = now_ns is not None
         if now_ns is None:
-            now_ns = self._wall0_ns
+            now_ns = time.time_ns()
         self._now0_ns = now_ns
         healthy = True
         res: TickResult | None = None
@@ -388,9 +388,9 @@ class Daemon:
                 self._own["publish_errors"] += 1
 
     def _command_clock(self) -> int:
-        """The command's instant: ``time.time_ns()``, on the cycle's time base (a test or a
-        caller passing its own ``now_ns`` shifts it by the same offset)."""
-        return self._now0_ns + (time.time_ns() - self._wall0_ns)
+        """The command's instant: ``time.time_ns()``; a caller that passes its own ``now_ns``
+        (tests, virtual time) owns the clock, and the instant is that ``now_ns``."""
+        return self._now0_ns if self._virtual else time.time_ns()
 
     # ------------------------------------------------------------------ poll
 

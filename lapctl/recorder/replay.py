@@ -248,11 +248,19 @@ class Replayer:
             self.ctrl.budget_verdict = lambda _us: self._over_budget
         self.adapter = ReplayAdapter(cfg.robot.n_joints)
         self._send_ns = 0
+        self._stop_reads: list[int] = []
+        self._stops_last = 0
         self.spine = SpineTick(cfg, controller=self.ctrl, adapter=self.adapter,
-                               clock=lambda: self._send_ns)
+                               clock=lambda: self._send_ns, stop_count=self._recorded_stops)
         self.report = ReplayReport(
             controller=Divergence(tolerance_rad_s), command=Divergence(tolerance_rad_s)
         )
+
+    def _recorded_stops(self) -> int:
+        """The robot's stop count as the daemon read it, in the order it read it this tick."""
+        if self._stop_reads:
+            self._stops_last = self._stop_reads.pop(0)
+        return self._stops_last
 
     @property
     def filter(self) -> Any:
@@ -298,6 +306,8 @@ class Replayer:
                                   bool(cyc.get("adapter_ok", True)),
                                   str(cyc.get("adapter_detail", "")))
         self._over_budget = cyc.get("error") == "solve over budget"
+        stops = cyc.get("adapter_stops")
+        self._stop_reads = [int(x) for x in stops] if isinstance(stops, list) else []
         res = self.spine.run(now_ns, index=int(cyc.get("cycle", 0)),
                              late=bool(cyc.get("late", False)),
                              stalled=bool(cyc.get("stalled", False)))

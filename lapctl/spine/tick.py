@@ -137,6 +137,8 @@ class Tick:
     ``recorder``: gets every input, request, transition, command and cycle (None: not
     recorded). ``clock``: the command clock (:data:`lapctl.spine.ports.Clock`).
     ``on_transition``: called after each supervisor transition (never raises into the tick).
+    ``stop_count``: how often the robot was stopped so far (default: the adapter's ``stops`` and
+    ``estops`` counters; a replay gives the recorded values).
     """
 
     def __init__(
@@ -148,6 +150,7 @@ class Tick:
         recorder: RecorderPort | None = None,
         clock: Clock = time.time_ns,
         on_transition: Callable[[Transition], None] | None = None,
+        stop_count: Callable[[], int] | None = None,
     ) -> None:
         self.cfg = cfg
         self.controller = controller
@@ -178,12 +181,17 @@ class Tick:
         self._ratelog = RateLimitedLog(_log, 1.0)
         self._tick_transitions: list[Transition] = []
         self._valid_until_ns = 0  # of the last command handed to the adapter
+        self._stop_count = stop_count or (lambda: _stops(adapter))
+        self._stop_reads: list[int] = []  # this tick's reads of it (recorded for a replay)
+        self._stops_seen = self._stops()  # the robot's stop count at that write
+        self._js_timeout_s = wd.joint_state_timeout_s
+        self._kp_timeout_s = wd.keypoint_timeout_s
         self._index = 0
         self.last: TickResult | None = None
         self.last_error = ""
         self.counters: dict[str, int] = {
             "cycles": 0, "commands": 0, "cycle_errors": 0, "ctl_requests": 0,
-            "ctl_refused": 0, "recorder_errors": 0, "expiry_stops": 0,
+            "ctl_refused": 0, "recorder_errors": 0, "expiry_stops": 0, "stale_at_send": 0,
         }
         self._handlers: dict[Command, Callable[[str | None, int], tuple[bool, str]]] = {
             Command.ENABLE: self._enable,
@@ -323,13 +331,24 @@ class Tick:
         # 3. the command's instant, then the safety filter against what the robot runs then
         send_ns = int(self.clock())
         gap_ns = self._valid_until_ns - send_ns  # the previous command's validity left
-        from_rest = gap_ns < 0
-        unsure = 0 <= gap_ns < HANDOFF_MARGIN_NS
+        self._stop_reads = []
+        stops = self._stops()
+        # At rest when this arrives: the previous command expired, or the robot was stopped
+        # since (the stall watchdog's stop, an e-stop) and nothing was written after it.
+        from_rest = gap_ns < 0 or stops != self._stops_seen
+        unsure = 0 <= gap_ns < HANDOFF_MARGIN_NS and not from_rest
         if from_rest:
             self.filter.reset()
-        if unsure and allow and out is not None:
+        go = allow and out is not None
+        if go and unsure:
             self.counters["expiry_stops"] += 1
-        go = allow and out is not None and not unsure
+            go = False
+        if go and (inp.joint_state.age_s(send_ns) > self._js_timeout_s
+                   or inp.keypoints.age_s(send_ns) > self._kp_timeout_s):
+            # Fresh at the tick's time, stale at the command's instant (a slow tick): no
+            # motion from inputs older than the watchdog allows; the next tick holds.
+            self.counters["stale_at_send"] += 1
+            go = False
         cmd = self.filter.apply(out.qd, q) if go and out is not None else self.filter.stop()
         flags = self.filter.last_flags
         valid_until = send_ns + self.valid_for_ns
@@ -339,8 +358,14 @@ class Tick:
         # 4. adapter
         wrote = False
         if active:
+            if self._stops() != stops and cmd.any():
+                # The robot was stopped while this command was computed: ramp from rest.
+                from_rest = True
+                self.filter.reset()
+                cmd = self.filter.apply(out.qd, q) if go and out is not None else self.filter.stop()
             self.adapter.write(cmd, valid_until)
             self._valid_until_ns = valid_until
+            self._stops_seen = self._stops()
             wrote = True
         self.controller.note_applied(cmd, send_ns)
         self.counters["commands"] += 1
@@ -398,6 +423,7 @@ class Tick:
             if self.adapter.active:
                 self.adapter.write(self._zero, valid_until)
                 self._valid_until_ns = valid_until
+                self._stops_seen = self._stops()
                 wrote = True
         except Exception:
             self.adapter.stop()  # never raises
@@ -412,6 +438,11 @@ class Tick:
                     msg["error"] = error
                 self._record("out/joint_velocity", send_ns, msg)
         return send_ns, valid_until, wrote
+
+    def _stops(self) -> int:
+        n = int(self._stop_count())
+        self._stop_reads.append(n)
+        return n
 
     # ------------------------------------------------------------------ recorder
 
@@ -449,7 +480,7 @@ class Tick:
                 "send_ns": r.send_ns, "late": r.late, "stalled": r.stalled,
                 "adapter_ok": r.adapter_ok, "adapter_detail": r.adapter_detail,
                 "adapter_active": active, "allowed": r.allowed, "from_rest": r.from_rest,
-                "stepped": r.output is not None,
+                "stepped": r.output is not None, "adapter_stops": list(self._stop_reads),
             }
             st, strat = r.state.value, self.controller.strategy
             if r.output is not None and r.q_rad is not None:
@@ -462,6 +493,14 @@ class Tick:
         except Exception as e:
             self.counters["recorder_errors"] += 1
             self._ratelog.log(logging.ERROR, "recorder", f"cycle record failed: {e!r}")
+
+
+def _stops(adapter: AdapterPort) -> int:
+    """How often the adapter was stopped or e-stopped (its ``counters``; 0 without them)."""
+    c = getattr(adapter, "counters", None)
+    if not isinstance(c, dict):
+        return 0
+    return int(c.get("stops", 0)) + int(c.get("estops", 0))
 
 
 def _lifecycle(adapter: AdapterPort) -> str:

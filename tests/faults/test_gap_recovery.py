@@ -32,7 +32,9 @@ class VirtualDaemon:
     """A started daemon whose cycles and inputs run at times the test picks."""
 
     def __init__(self, cfg: LapctlConfig, session: Any) -> None:
-        robot = cfg.robot.model_copy(update={"name": "gap0"})
+        # Scripted joint motions, not a camera pivoting in a port: without the trocar (the
+        # safety filter would refuse the commands that lever it), as tests/daemon's Rig.
+        robot = cfg.robot.model_copy(update={"name": "gap0", "rcm": "none", "trocar": None})
         wd = cfg.watchdog.model_copy(update={"stall_timeout_s": 60.0})
         self.cfg = cfg.model_copy(update={"robot": robot, "watchdog": wd})
         self.adapter = RecordingAdapter(self.cfg)

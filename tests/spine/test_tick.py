@@ -111,6 +111,10 @@ def feed(tick: Tick, q: np.ndarray, k: int, now: int) -> None:
 
 def run_delayed(cfg: LapctlConfig, delays_s: list[float], n: int,
                 clock_at_tick_start: bool = False) -> tuple[Robot, Tick, list[Any]]:
+    # Inputs stay fresh across the slowest stage (100 ms > 60 ms): otherwise a command after a
+    # slow stage is a stop for stale inputs (stale_at_send), which is not what is tested here.
+    wd = cfg.watchdog.model_copy(update={"joint_state_timeout_s": 0.1})
+    cfg = cfg.model_copy(update={"watchdog": wd})
     ctrl = SlowController(cfg, delays_s)
     ctrl.qd = 0.9 * np.asarray(cfg.robot.qd_max_rad_s)  # far beyond one step: always ramping
     robot = Robot(cfg.robot.n_joints)
@@ -155,6 +159,27 @@ def test_the_tick_start_time_base_breaks_it(free: LapctlConfig) -> None:
     robot, _, _ = run_delayed(free, [0.030], 30, clock_at_tick_start=True)
     v = robot.violations(dqd(free))
     assert v and max(r for _, r in v) > 2.0
+
+
+def test_inputs_stale_at_the_commands_instant_give_no_motion(free: LapctlConfig) -> None:
+    """Fresh at the tick's start, older than joint_state_timeout_s (30 ms) when the command
+    goes after a 45 ms stage: zero velocity, counted."""
+    ctrl = SlowController(free, [0.0, 0.045])
+    ctrl.qd = np.full(free.robot.n_joints, 0.01)
+    robot = Robot(free.robot.n_joints)
+    tick = Tick(free, controller=ctrl, adapter=robot)
+    q = np.asarray(free.robot.q_home_rad, dtype=float)
+    res = []
+    for k in range(12):
+        now = time.time_ns()
+        feed(tick, q, k, now)
+        if k == 0:
+            tick.request("enable", None, now)
+        res.append(tick.run(now, index=k))
+    slow = [r for r in res[4:] if r.send_ns - r.now_ns > 30 * MS]
+    assert slow and all(not r.command.any() for r in slow)
+    assert any(r.command.any() for r in res[4:] if r not in slow)
+    assert tick.counters["stale_at_send"] >= len(slow)
 
 
 def test_every_command_is_stamped_when_it_is_sent(free: LapctlConfig) -> None:
