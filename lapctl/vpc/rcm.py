@@ -27,8 +27,11 @@ from lapctl.vpc.problem import VpcInputs, VpcParams
 Array = NDArray[np.float64]
 Rows = tuple[Array, Array, Array]
 
-#: Sides of the polygon inscribed in the lateral tolerance disk.
-RCM_SIDES = 8
+#: Sides of the polygon inscribed in the lateral tolerance disk. A square: the pivot itself
+#: keeps the error at zero to first order, the tolerance only absorbs linearization and
+#: execution error, so the smaller square (|e| <= tol cos 45 deg) costs no camera motion, and
+#: it halves the rows of an octagon (measured: the rows are most of the RCM's cycle cost).
+RCM_SIDES = 4
 _ANG = (np.arange(RCM_SIDES) + 0.5) * 2.0 * np.pi / RCM_SIDES
 RCM_NORMALS = np.stack([np.cos(_ANG), np.sin(_ANG)], axis=1)  # (M, 2)
 RCM_APOTHEM = float(np.cos(np.pi / RCM_SIDES))

@@ -34,7 +34,7 @@ def test_rows_on_a_few_steps_bound_every_step() -> None:
         xx = np.concatenate([U, np.zeros(p.nx - p.nu)])
         ok = bool(np.all(qp.A[rows] @ xx <= qp.u[rows] + 1e-12))
         E, D = _linearized_errors(p, x, U)
-        # Exactly the inscribed octagon at every step, not just at the rows' steps.
+        # Exactly the inscribed polygon at every step, not just at the rows' steps.
         in_polygon = np.all(p.rcm.tolerance_mm * RCM_APOTHEM + 1e-9 >= E @ RCM_NORMALS.T)
         in_range = np.all((p.rcm.insertion_min_mm - 1e-9 <= D) & (p.rcm.insertion_max_mm + 1e-9 >= D))
         assert ok == bool(in_polygon and in_range)
