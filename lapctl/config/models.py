@@ -68,6 +68,10 @@ class TrocarConfig(Strict):
     # Weights of the RCM rows' own slack (per mm and mm^2): far heavier than the FoV slack.
     slack_linear_weight: PositiveFloat = 1.0e4
     slack_quadratic_weight: PositiveFloat = 1.0e5
+    # Cost on the planned lateral error [1/mm^2] (0: none): pulls the shaft back to the port
+    # inside the tolerance, where the rows are inactive (without it the error rode at the
+    # tolerance and execution error pushed it past: docs/results.md "Trocar").
+    error_weight: NonNegFloat = 1.0
 
     @model_validator(mode="after")
     def _check(self) -> TrocarConfig:

@@ -81,6 +81,7 @@ def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
             insertion_max_mm=tr.insertion_max_m * 1e3,
             rho1=tr.slack_linear_weight,
             rho2=tr.slack_quadratic_weight,
+            weight=tr.error_weight,
         )
     return VpcParams(
         preset=preset,

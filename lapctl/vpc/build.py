@@ -12,7 +12,7 @@ from lapctl.vpc import constraints as cons
 from lapctl.vpc.costs import comfort_reference, effort_cost, slack_cost, tracking_cost
 from lapctl.vpc.prediction import blocking_counts, input_map, joint_map, predict_free
 from lapctl.vpc.problem import QP, VpcInputs, VpcParams
-from lapctl.vpc.rcm import rcm_rows
+from lapctl.vpc.rcm import rcm_cost, rcm_rows
 
 Array = NDArray[np.float64]
 
@@ -113,6 +113,10 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
     Pt, ct = tracking_cost(S_feat, G_feat, ref, w, p.q_weight)
     P[:nu, :nu] += Pt
     c[:nu] += ct
+    if p.rcm is not None and p.rcm.weight > 0.0:
+        Pr, cr = rcm_cost(p, x, st.C)
+        P[:nu, :nu] += Pr
+        c[:nu] += cr
 
     # Rows: joint limits and acceleration limits (constant matrices, bounds vary).
     m_joint, m_acc = n * Np, n * p.Nc

@@ -25,6 +25,7 @@ class RcmParams:
     insertion_max_mm: float
     rho1: float                 # linear weight of the RCM slack
     rho2: float                 # quadratic weight of the RCM slack
+    weight: float = 0.0         # cost on |e_i|^2 [1/mm^2]: steers the shaft back to the port
 
 
 @dataclass(frozen=True)

@@ -91,9 +91,26 @@ def rcm_rows(p: VpcParams, x: VpcInputs, C: Array) -> Rows:
     return A, st.lo, np.tile(b0, S)
 
 
+def rcm_cost(p: VpcParams, x: VpcInputs, C: Array) -> tuple[Array, Array]:
+    """``(P, c)`` over ``U`` of ``w sum_i |e_i|^2`` at the rows' steps [w in 1/mm^2].
+
+    Without it the lateral error drifts to the tolerance and stays there (the rows are inactive
+    inside): execution error then pushes it past. The cost pulls the plan back to the port.
+    """
+    rp, lin = p.rcm, x.rcm
+    assert rp is not None and lin is not None
+    st = _structure(p, C)
+    S = st.Ci.shape[0]
+    # E_i = e0 + M_i U with M_i = kron(Ci[i], J) (2, nu), stacked (2 S, nu).
+    M = (st.Ci[:, None, :, None] * lin.J_mm[None, :, None, :]).reshape(2 * S, p.nu)
+    e0 = np.tile(lin.e0_mm, S)
+    w2 = 2.0 * rp.weight
+    return w2 * (M.T @ M), w2 * (M.T @ e0)
+
+
 def rcm_predicted(lin_e0: Array, lin_J: Array, dq: Array) -> Array:
     """Linearized lateral error ``e_0 + J dq`` (2,) [mm] of a joint displacement ``dq`` (n,)."""
     return np.asarray(lin_e0 + lin_J @ dq, dtype=float)
 
 
-__all__ = ["RCM_NORMALS", "RCM_SIDES", "rcm_predicted", "rcm_rows", "rcm_steps"]
+__all__ = ["RCM_NORMALS", "RCM_SIDES", "rcm_cost", "rcm_predicted", "rcm_rows", "rcm_steps"]

@@ -144,11 +144,16 @@ def test_software_rcm_holds_the_port_that_free_motion_levers(exit_scenario: Scen
     assert held["fovsr"] == free["fovsr"] == 1.0
     assert free["rcm_error_max_mm"] > 5.0  # the shaft levers the port by millimetres
     assert np.isnan(free["rcm_model_error_max_mm"])  # the controller knows of no port
-    # The QP keeps the planned error within the tolerance; the arm executes the plan late
-    # (cable lag) and not quite in the commanded direction (friction): about 0.1 mm more.
+    # The arm executes the plan late (cable lag) and not quite in the commanded direction
+    # (friction); the error cost steers back each cycle, so the error stays well inside the
+    # tolerance. Without that cost it rode at the tolerance and went 0.14 mm past it.
     tol_mm = cfg.robot.trocar.lateral_tolerance_m * 1e3
-    assert tol_mm < held["rcm_model_error_max_mm"] <= tol_mm + 0.2
-    assert held["rcm_error_max_mm"] <= 0.5
+    assert held["rcm_model_error_max_mm"] <= 0.5 * tol_mm
+    assert held["rcm_error_max_mm"] <= 0.5 * tol_mm
+    no_cost = cfg.robot.trocar.model_copy(update={"error_weight": 0.0})
+    cfg0 = cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"trocar": no_cost})})
+    riding = run_metrics(cfg0, run_closed_loop(cfg0, scn, "visionsafe", 0), None)
+    assert riding["rcm_model_error_max_mm"] > tol_mm
     assert held["rcm_error_rms_mm"] <= held["rcm_error_max_mm"]
 
 

@@ -94,3 +94,24 @@ def test_first_step_gap_is_second_order() -> None:
     ratios = [gaps[i] / gaps[i + 1] for i in range(3)]
     assert all(3.6 < r < 4.4 for r in ratios), (gaps, ratios)
     assert gaps[2] < 1e-5  # at the 10 ms step and full speed: 3% of the 0.3 mm tolerance
+
+
+def test_error_cost_is_the_sum_of_squared_planned_errors() -> None:
+    from lapctl.vpc.build import structure
+    from lapctl.vpc.rcm import rcm_cost
+
+    cfg = default_cfg()
+    p = make_params("visionsafe", cfg)
+    assert p.rcm is not None and p.rcm.weight > 0.0
+    m = rcm_model_at(cfg, np.asarray(cfg.robot.q_home_rad))
+    side = 4e-4 * m.state(np.asarray(cfg.robot.q_home_rad)).basis[:, 1]
+    x = make_inputs(cfg, (900.0, 600.0), trocar_offset_m=tuple(side))
+    P, c = rcm_cost(p, x, structure(p).C)
+    rng = np.random.default_rng(5)
+    steps = rcm_steps(p.Np, p.Nc) - 1
+    for _ in range(5):
+        U = rng.uniform(-0.2, 0.2, p.nu)
+        E, _ = _linearized_errors(p, x, U)
+        direct = p.rcm.weight * float(np.sum(E[steps] ** 2))
+        const = p.rcm.weight * len(steps) * float(x.rcm.e0_mm @ x.rcm.e0_mm)
+        assert 0.5 * U @ P @ U + c @ U + const == pytest.approx(direct, rel=1e-10)
