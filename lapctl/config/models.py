@@ -71,7 +71,7 @@ class TrocarConfig(Strict):
     # Cost on the planned lateral error [1/mm^2] (0: none): pulls the shaft back to the port
     # inside the tolerance, where the rows are inactive (without it the error rode at the
     # tolerance and execution error pushed it past: docs/results.md "Trocar").
-    error_weight: NonNegFloat = 1.0
+    error_weight: NonNegFloat = 0.1
 
     @model_validator(mode="after")
     def _check(self) -> TrocarConfig:

@@ -134,5 +134,6 @@ def test_commands_within_velocity_and_joint_limits() -> None:
             U = sol.x[: p.nu].reshape(p.Nc, p.n)
             assert np.all(np.abs(U) <= p.qd_max_rad_s + 1e-9)
             q1 = q0 + p.dt_s * U[0]
-            assert np.all(q1 <= p.q_max_rad + 1e-9) and np.all(q1 >= p.q_min_rad - 1e-9)
+            # 1e-7 rad: DAQP's tolerance on the scaled rows (the RCM rows and cost made it show)
+            assert np.all(q1 <= p.q_max_rad + 1e-7) and np.all(q1 >= p.q_min_rad - 1e-7)
             assert np.all(np.abs(U[0] - x.u_prev) <= p.qdd_max_rad_s2 * p.loop_dt_s + 1e-9)
