@@ -11,7 +11,10 @@ Excitation: per joint ``u_j(t) = a_j w(t) sin(2 pi f_j t + phi_j)``, ``a_j`` a f
 joint's velocity limit, distinct frequencies, a raised-cosine fade ``w`` in and out. Position
 excursions stay at ``a_j / (2 pi f_j)`` (tens of mrad); the excitation fades out early when the
 tracked point's FoV margin drops below ``min_margin_frac`` of the radius (the view is kept) or
-any joint gets within twice the margin of a limit.
+any joint gets within twice the margin of a limit. With a software RCM (``robot.rcm =
+"software"``) the excitation is projected onto the joint motions that keep the shaft in the
+trocar (the null space of the lateral RCM Jacobian), with a pull back onto the port: a scope in
+the port is never levered by a calibration.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.spine.report import fov_margin_px
 from lapctl.wire.messages import CycleStatus
+from lapctl.kinematics.rcm import RcmModel
 
 Array = np.ndarray
 
@@ -59,6 +63,7 @@ class ExcitationController:
         self.q_lo = np.asarray(r.q_min_rad) + guard
         self.q_hi = np.asarray(r.q_max_rad) - guard
         self.c_px = np.asarray(cfg.fov_center_px, dtype=float)
+        self.rcm = RcmModel.from_config(cfg) if r.rcm == "software" else None
         self.on_done = on_done
         self.Z: list[Array] = []
         self.Y: list[Array] = []
@@ -125,6 +130,8 @@ class ExcitationController:
         if self._fade_from_s is None and (np.any(q < self.q_lo) or np.any(q > self.q_hi)):
             self._begin_fade(t_s, "near a joint limit")
         qd = self.excitation(t_s)
+        if self.rcm is not None:
+            qd = self.rcm_consistent(q, qd)
         self._set_commanded(qd)
         return CycleOutput(qd=qd, status=CycleStatus.OK, s_px=out.s_px, h_px2=out.h_px2,
                            sigma_s_px=out.sigma_s_px, active=True, stage_us=out.stage_us)
@@ -145,6 +152,18 @@ class ExcitationController:
             w *= 0.5 + 0.5 * math.cos(math.pi * k)
         return np.asarray(
             w * self.amp_rad_s * np.sin(2.0 * np.pi * self.freq_hz * t_s + self.phase_rad))
+
+    def rcm_consistent(self, q: Array, qd: Array, pull_per_s: float = 2.0) -> Array:
+        """``qd`` [rad/s] projected onto the null space of the lateral RCM Jacobian at ``q``,
+        plus ``-pull pinv(J_e) e``: pivots about the trocar, drifting back onto it. A zero
+        ``qd`` (faded out, stopped) stays exactly zero."""
+        assert self.rcm is not None
+        if not np.any(qd):
+            return np.zeros(self.n)
+        st = self.rcm.state(q)
+        J_pinv = np.linalg.pinv(st.J_lateral, rcond=1e-6)
+        qd = np.asarray(qd, dtype=float)
+        return np.asarray(qd - J_pinv @ (st.J_lateral @ qd) - pull_per_s * (J_pinv @ st.lateral_m))
 
     def _begin_fade(self, t_s: float, why: str) -> None:
         self._fade_from_s = t_s

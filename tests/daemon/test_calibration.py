@@ -81,3 +81,24 @@ def test_stops_near_joint_limits(cfg: LapctlConfig, side: int) -> None:
     q[0] = (r.q_max_rad[0] if side > 0 else r.q_min_rad[0]) - side * r.joint_limit_margin_rad
     feed(exc, cfg, 120, q=q)
     assert exc.stop_reason == "near a joint limit"
+
+
+def test_excitation_pivots_about_the_trocar() -> None:
+    from lapctl.config import load_config
+    from lapctl.controller import Controller
+    from lapctl.daemon.calibration import ExcitationController
+    from lapctl.kinematics.rcm import RcmModel
+    from tests.conftest import DEFAULT_CONFIG_PATH
+
+    cfg = load_config(DEFAULT_CONFIG_PATH)
+    assert cfg.robot.rcm == "software" and cfg.robot.trocar is not None
+    exc = ExcitationController(cfg, Controller(cfg), 10, amplitude_frac=0.2)
+    model = RcmModel.from_config(cfg)
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    moved = 0.0
+    for k in range(600):  # 6 s of excitation applied to a kinematic arm
+        qd = exc.rcm_consistent(q, exc.excitation(k * 0.01))
+        q = q + 0.01 * qd
+        moved = max(moved, float(np.max(np.abs(q - cfg.robot.q_home_rad))))
+        assert np.linalg.norm(model.error(q)[0]) < 0.2 * cfg.robot.trocar.lateral_tolerance_m
+    assert moved > 0.02  # it still excites (tens of mrad)
