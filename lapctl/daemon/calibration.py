@@ -27,9 +27,9 @@ import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.spine.report import fov_margin_px
 from lapctl.wire.messages import CycleStatus
-from lapctl.kinematics.rcm import RcmModel
 
 Array = np.ndarray
 
@@ -155,15 +155,19 @@ class ExcitationController:
 
     def rcm_consistent(self, q: Array, qd: Array, pull_per_s: float = 2.0) -> Array:
         """``qd`` [rad/s] projected onto the null space of the lateral RCM Jacobian at ``q``,
-        plus ``-pull pinv(J_e) e``: pivots about the trocar, drifting back onto it. A zero
-        ``qd`` (faded out, stopped) stays exactly zero."""
+        plus ``-pull pinv(J_e) e``, scaled into the per-joint amplitude: pivots about the
+        trocar, drifting back onto it. A zero ``qd`` (faded out, stopped) stays exactly zero."""
         assert self.rcm is not None
         if not np.any(qd):
             return np.zeros(self.n)
         st = self.rcm.state(q)
         J_pinv = np.linalg.pinv(st.J_lateral, rcond=1e-6)
         qd = np.asarray(qd, dtype=float)
-        return np.asarray(qd - J_pinv @ (st.J_lateral @ qd) - pull_per_s * (J_pinv @ st.lateral_m))
+        out = qd - J_pinv @ (st.J_lateral @ qd) - pull_per_s * (J_pinv @ st.lateral_m)
+        # Within the excitation's per-joint amplitude (the projection redistributes speed);
+        # one factor for the whole vector keeps it a pivot.
+        k = float(np.max(np.abs(out) / self.amp_rad_s))
+        return np.asarray(out / k if k > 1.0 else out)
 
     def _begin_fade(self, t_s: float, why: str) -> None:
         self._fade_from_s = t_s
