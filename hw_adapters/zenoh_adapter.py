@@ -41,6 +41,8 @@ class ZenohAdapter(Adapter):
     name = "zenoh"
     Options = ZenohAdapterOptions
     publishes_commands = True
+    #: Joint-state messages :meth:`read` returns per tick at most (its ring's size).
+    read_ring = 64
     reads_joint_state = True
 
     @classmethod
@@ -83,8 +85,10 @@ class ZenohAdapter(Adapter):
             congestion_control=zenoh.CongestionControl.DROP,
             express=False,
         )
+        # A ring of READ_RING, all of it read each tick (issue 11: under a flood of malformed
+        # joint states a ring of one held the garbage and lost the robot's own message).
         self._js_sub = self.session.declare_subscriber(
-            self.keys.joint_state, zenoh.handlers.RingChannel(1))
+            self.keys.joint_state, zenoh.handlers.RingChannel(self.read_ring))
         opts: ZenohAdapterOptions = self.options  # type: ignore[assignment]
         self._alive_sub = self.session.liveliness().declare_subscriber(
             self.keys.alive(opts.robot_node), zenoh.handlers.RingChannel(16), history=True
@@ -100,8 +104,10 @@ class ZenohAdapter(Adapter):
         sub = self._js_sub
         if sub is None:
             return []
-        sample = sub.try_recv()
-        return [] if sample is None else [sample.payload.to_bytes()]
+        out: list[bytes] = []
+        while len(out) < self.read_ring and (sample := sub.try_recv()) is not None:
+            out.append(sample.payload.to_bytes())
+        return out
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
         self._put(qd_rad_s, valid_until_ns)

@@ -340,7 +340,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     messages = {}
     for ch in INPUT_CHANNELS:
         snap = inputs.get(ch, {})
-        undecodable = sum(snap.get("rejected", {}).values())
+        rej = snap.get("rejected", {})
+        # Stale and future messages decode (and are recorded); they are counted under
+        # rejected too since issue 11.
+        undecodable = sum(rej.values()) - rej.get("stale", 0) - rej.get("future", 0)
         messages[ch] = {
             "sent_by_relay": relay.sent.get(ch, 0),
             "received_by_daemon": snap.get("received"),

@@ -31,21 +31,21 @@ from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.daemon.sdnotify import Notifier
 from lapctl.daemon.stall import StallWatchdog
-from lapctl.exceptions import LapctlError
-from lapctl.safety import SafetyFilter, Supervisor, Transition
-from lapctl.security.audit import AuditLog, Caller, caller_from_query
+from lapctl.safety import SafetyFilter, Supervisor, SupervisorState, Transition
+from lapctl.safety.estop_input import ESTOP_RING, EstopInput
+from lapctl.security.audit import AuditLog, Caller
+from lapctl.security.ctlguard import CtlGate, GuardLimits
 from lapctl.spine import CHANNELS, KEYPOINT_RING, Tick, TickResult
 from lapctl.spine.clock import FixedRateClock
 from lapctl.spine.clock import Tick as ClockTick
+from lapctl.spine.inputs import INPUT_BUDGET_NS, INPUT_RING
 from lapctl.spine.mailbox import Mailbox
 from lapctl.spine.ports import ControllerPort, RecorderPort
 from lapctl.spine.ratelog import RateLimitedLog
 from lapctl.spine.report import run_summary, status_body
 from lapctl.spine.timings import Ring, StageTimes
-from lapctl.wire.decode import decode_ctl_request as _decode_ctl
 from lapctl.wire.encode import (
     Sequencer,
-    encode_ctl_reply,
     encode_joint_velocity,
     encode_status,
     encode_telemetry,
@@ -55,7 +55,10 @@ from lapctl.wire.messages import CtlReply, Deadman, InstrumentTips, JointState
 
 _log = logging.getLogger("lapctl.daemon")
 
-CTL_PER_TICK = 4
+#: ctl queries answered per tick at most (a refusal costs ~20 us), from a ring of CTL_RING
+#: (issue 11: a ring of 8 and 4 a tick let a flood starve every legitimate request).
+CTL_PER_TICK = 32
+CTL_RING = 64
 
 #: Kept for existing imports: the tick's ports.
 ControllerLike = ControllerPort
@@ -129,6 +132,7 @@ class Daemon:
         self._pub_status: Any = None
         self._pub_tele: Any = None
         self._ctl_q: Any = None
+        self._estop_sub: Any = None
         self._token: Any = None
         self._alive_sub: Any = None
         self._seq_cmd = Sequencer()
@@ -150,6 +154,13 @@ class Daemon:
         # beside the recordings when the recorder is on.
         audit_path = (cfg.recorder.directory / "ctl-audit.jsonl") if cfg.recorder.enabled else None
         self.audit = AuditLog(audit_path)
+        # The ctl path (issue 11): rate per caller, identity from the link, no replay.
+        self.ctl_gate = CtlGate(
+            session, self.audit, lambda req, now: self.tick.request(req.cmd, req.strategy, now),
+            lambda: (self.tick.supervisor.state.value, self.controller.strategy),
+            GuardLimits(window_s=2.0, future_tolerance_s=wd.future_stamp_tolerance_s))
+        # The estop key, read first in every tick.
+        self.estop_in = EstopInput(self.period_s, self._estop_from_key)
 
     # ------------------------------------------------------------------ views on the tick
 
@@ -227,9 +238,9 @@ class Daemon:
         for ch in CHANNELS:
             if ch == "in/joint_state" and getattr(self.adapter, "reads_joint_state", False):
                 continue  # the adapter reads the robot's state itself
-            depth = KEYPOINT_RING if ch == "in/keypoints" else 1
-            self._subs[ch] = s.declare_subscriber(key_of[ch], ring(depth))
-        self._ctl_q = s.declare_queryable(k.ctl, ring(CTL_PER_TICK * 2))
+            self._subs[ch] = s.declare_subscriber(key_of[ch], ring(INPUT_RING))
+        self._estop_sub = s.declare_subscriber(k.estop, ring(ESTOP_RING))
+        self._ctl_q = s.declare_queryable(k.ctl, ring(CTL_RING))
         if not getattr(self.adapter, "publishes_commands", False):
             self._pub_cmd = s.declare_publisher(
                 k.joint_velocity, priority=zenoh.Priority.REAL_TIME,
@@ -289,7 +300,7 @@ class Daemon:
             self.publish_status(now, final=True)
         except Exception as e:
             _log.error("final status not published: %s", e)
-        for ent in [*self._subs.values(), self._ctl_q, self._pub_cmd, self._pub_status,
+        for ent in [*self._subs.values(), self._estop_sub, self._ctl_q, self._pub_cmd, self._pub_status,
                     self._pub_tele, self._token, self._alive_sub]:
             if ent is not None:
                 try:
@@ -395,6 +406,9 @@ class Daemon:
     # ------------------------------------------------------------------ poll
 
     def _poll(self, now_ns: int) -> None:
+        # The estop key first: nothing queued behind a flood can delay it (issue 11).
+        if self._estop_sub is not None:
+            self.estop_in.poll(self._estop_sub, now_ns)
         self._poll_inputs(now_ns)
         self._poll_ctl(now_ns)
         self._poll_alive()
@@ -402,17 +416,29 @@ class Daemon:
             self._try_enable(now_ns)
 
     def _poll_inputs(self, now_ns: int) -> None:
+        """Each ring drained up to its budget, joint state first, all within INPUT_BUDGET_NS;
+        a ring found full is counted (``ring_full``: older messages may be lost unread)."""
         tick = self.tick
+        pc = time.perf_counter_ns
+        t_end = pc() + INPUT_BUDGET_NS
         read = getattr(self.adapter, "read", None)
         if read is not None and getattr(self.adapter, "reads_joint_state", False):
-            for payload in read():
+            payloads = read()
+            for payload in payloads:
                 tick.offer("in/joint_state", payload, now_ns)
+            if len(payloads) >= getattr(self.adapter, "read_ring", 1 << 30):
+                tick.inputs.joint_state.note_ring_full()
         for ch, sub in self._subs.items():
-            for _ in range(tick.inputs.table[ch].drain):
+            inp = tick.inputs.table[ch]
+            n = 0
+            while n < inp.drain and pc() < t_end:
                 sample = sub.try_recv()
                 if sample is None:
                     break
+                n += 1
                 tick.offer(ch, sample.payload.to_bytes(), now_ns)
+            if n >= inp.drain:
+                inp.mailbox.note_ring_full()
 
     def _try_enable(self, now_ns: int) -> None:
         wd = self.cfg.watchdog
@@ -426,45 +452,21 @@ class Daemon:
                 _log.warning("enable at start refused: %s", reply.error)
 
     def _poll_ctl(self, now_ns: int) -> None:
-        qq = self._ctl_q
-        if qq is None:
-            return
-        for _ in range(CTL_PER_TICK):
-            query = qq.try_recv()
-            if query is None:
-                return
-            try:
-                payload = query.payload
-                caller = None
-                with contextlib.suppress(Exception):
-                    caller = caller_from_query(query, self.session)
-                reply = self.handle_ctl(b"" if payload is None else payload.to_bytes(), now_ns,
-                                        caller)
-                query.reply(query.key_expr,
-                            encode_ctl_reply(reply, seq=self._seq_ctl(), stamp_ns=time.time_ns()))
-            except Exception as e:
-                self._ratelog.log(logging.ERROR, "ctl", f"ctl reply failed: {e!r}")
-            finally:
-                with contextlib.suppress(Exception):
-                    query.drop()
+        if self._ctl_q is not None:
+            self.ctl_gate.serve(self._ctl_q, now_ns, CTL_PER_TICK)
 
     def handle_ctl(self, payload: bytes, now_ns: int, caller: Caller | None = None) -> CtlReply:
-        """The reply to one ``ctl`` request payload (decoded and validated here), audited with
-        its ``caller`` (the certificate name and claimed node, where the transport gives them)."""
-        try:
-            req = _decode_ctl(payload).body
-        except LapctlError as e:
-            tc = self.tick.counters
-            tc["ctl_requests"] += 1
-            tc["ctl_refused"] += 1
-            state = self.supervisor.state.value
-            self.audit.record("<invalid>", False, state, f"bad request: {e}", caller,
-                              stamp_ns=now_ns)
-            return CtlReply(False, state, f"bad request: {e}", self.controller.strategy)
-        reply = self.tick.request(req.cmd, req.strategy, now_ns)
-        self.audit.record(req.cmd, reply.ok, reply.state, reply.error, caller,
-                          strategy=req.strategy, stamp_ns=now_ns)
-        return reply
+        """The reply to one ``ctl`` request payload, through the gate (rate, decoding, replay;
+        audited with its ``caller``). An in-process call: no link identity is required."""
+        return self.ctl_gate.request(payload, now_ns, caller)
+
+    def _estop_from_key(self, detail: str, now_ns: int) -> None:
+        """A message on the estop key: the tick's estop (recorded as a request, so a replay
+        reproduces it), audited once per burst with where it came from."""
+        first = self.tick.supervisor.state is not SupervisorState.ESTOP
+        reply = self.tick.request("estop", None, now_ns)
+        if first:
+            self.audit.record("estop", reply.ok, reply.state, detail, None, stamp_ns=now_ns)
 
     def _poll_alive(self) -> None:
         sub = self._alive_sub
@@ -524,16 +526,21 @@ class Daemon:
         """The ``out/status`` body (without the envelope); no side effects."""
         now = time.time_ns() if now_ns is None else now_ns
         per = self.period_error_us.percentiles((50.0, 99.0))
-        return status_body(
+        st = status_body(
             self.tick, now, adapter_state=self.adapter.state().as_dict(),
             loop=self._loop_figures(), cycle_us=self.times.stats("cycle"),
             period_error_us={"p50": round(per[0], 1), "p99": round(per[1], 1)},
             alive=sorted(self.alive),
             uptime_s=(now - self._start_ns) * 1e-9 if self._start_ns else 0.0,
             counters=self._own)
+        st["counters"]["ctl"] = self.ctl_gate.snapshot()
+        st["counters"]["estop"] = self.estop_in.snapshot()
+        return st
 
     def publish_status(self, now_ns: int, final: bool = False) -> None:
         """Build and publish ``out/status`` (and pass it to ``on_status``)."""
+        self._ratelog.flush()  # the counts of floods that stopped
+        self.tick.inputs.ratelog.flush()
         st = self.status(now_ns)
         if final:
             st["stopping"] = True

@@ -30,6 +30,11 @@ from lapctl.wire.limits import WireLimits
 from lapctl.wire.messages import Deadman, Envelope, InstrumentTips, JointState
 
 KEYPOINT_RING = 8
+#: Receive ring of every input key [messages] and what a tick drains of it at most (issue 11):
+#: under a flood of 5 kHz on a key about 50 messages land per tick and the valid stream's one
+#: must be among those read. All inputs together get at most INPUT_BUDGET_NS a tick.
+INPUT_RING = 64
+INPUT_BUDGET_NS = 3_000_000
 _log = logging.getLogger("lapctl.spine")
 
 #: Input channels, in the order a tick drains them.
@@ -60,28 +65,35 @@ class Inputs:
         wd = cfg.watchdog
         lim = WireLimits.from_config(cfg)
         tol = wd.future_stamp_tolerance_s
+        # The frame's capture stamp is judged against the future tolerance too (issue 11: one
+        # frame captured at 2^63-1 ns blocked every later frame).
         self.keypoints: Mailbox[Any] = Mailbox(
-            "keypoints", parse_keypoints, lim, wd.keypoint_timeout_s, tol)
+            "keypoints", parse_keypoints, lim, wd.keypoint_timeout_s, tol,
+            inner_stamp=lambda fr: fr.frame_stamp_ns)
         self.joint_state: Mailbox[JointState] = Mailbox(
             "joint_state", parse_joint_state, lim, wd.joint_state_timeout_s, tol)
         self.instruments: Mailbox[InstrumentTips] = Mailbox(
             "instruments", parse_instruments, lim, wd.keypoint_timeout_s, tol)
-        self.target: Mailbox[Any] = Mailbox("target", parse_target, lim, None, tol)
+        # A target older than the keypoint timeout on arrival is refused (issue 11: one
+        # stamped 1970 was accepted); once accepted it stays until the next.
+        self.target: Mailbox[Any] = Mailbox("target", parse_target, lim, wd.keypoint_timeout_s,
+                                            tol)
         self.deadman: Mailbox[Deadman] = Mailbox(
             "deadman", parse_deadman, lim, wd.deadman_timeout_s, tol)
         self.controller = controller
         self.record = record
-        self._ratelog = RateLimitedLog(_log, 1.0)
+        self.ratelog = RateLimitedLog(_log, 1.0)
         ctl = controller
         self.table: dict[str, Input] = {
-            "in/keypoints": Input("in/keypoints", self.keypoints, KEYPOINT_RING,
+            "in/keypoints": Input("in/keypoints", self.keypoints, INPUT_RING,
                                   lambda env, now: ctl.on_keypoints(env.body, now)),
-            "in/joint_state": Input("in/joint_state", self.joint_state, 1, None),
-            "in/instruments": Input("in/instruments", self.instruments, 1,
-                                    lambda env, now: ctl.on_instruments(env.body.tips, env.stamp_ns)),
-            "in/target": Input("in/target", self.target, 1,
+            "in/joint_state": Input("in/joint_state", self.joint_state, INPUT_RING, None),
+            "in/instruments": Input("in/instruments", self.instruments, INPUT_RING,
+                                    lambda env, now: ctl.on_instruments(env.body.tips,
+                                                                     env.stamp_ns)),
+            "in/target": Input("in/target", self.target, INPUT_RING,
                                lambda env, now: ctl.on_target(env.body)),
-            "in/deadman": Input("in/deadman", self.deadman, 1, None),
+            "in/deadman": Input("in/deadman", self.deadman, INPUT_RING, None),
         }
 
     def offer(self, channel: str, payload: bytes | bytearray | memoryview,
@@ -97,8 +109,10 @@ class Inputs:
         if self.record is not None and mb.last_raw is not None:
             self.record(channel, now_ns, mb.last_raw)
         if env is None:
-            self._ratelog.log(logging.WARNING, channel, f"{channel}: message dropped: "
-                                                        f"{mb.last_error}")
+            # One line per key and reason per second, with the count left out.
+            why = mb.last_error.split(":", 1)[0]
+            self.ratelog.log(logging.WARNING, f"{channel}/{why}",
+                              f"{channel}: message dropped: {mb.last_error}")
         elif inp.consume is not None:
             inp.consume(env, now_ns)
         return env
@@ -108,4 +122,4 @@ class Inputs:
         return {ch: inp.mailbox.snapshot() for ch, inp in self.table.items()}
 
 
-__all__ = ["CHANNELS", "KEYPOINT_RING", "Input", "Inputs"]
+__all__ = ["CHANNELS", "INPUT_BUDGET_NS", "INPUT_RING", "KEYPOINT_RING", "Input", "Inputs"]

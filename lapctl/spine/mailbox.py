@@ -1,22 +1,29 @@
 """Latest-value mailboxes: each input key's newest valid message, stamped, with counters.
 
-A mailbox never raises on a message. It refuses (and counts by reason) what does not decode, what
-is stamped in the future beyond the tolerance, what is already stale on arrival, and what repeats
-or goes back in ``seq``. A ``seq`` that goes back with a newer ``stamp_ns`` is a publisher
-restart: accepted and counted as ``seq_reset``.
+A mailbox never raises on a message. It refuses (and counts by reason, ``rejected``) what is too
+large (measured before decoding), what does not decode, what is stamped in the future beyond the
+tolerance (the envelope's ``stamp_ns`` and, for keypoints, the frame's capture stamp), what is
+already stale on arrival, and what repeats or goes back in ``seq``. Ordering is per publisher and
+follows a stream that restarts or jumps (:class:`lapctl.wire.admit.SeqTracker`): no single
+message can make later valid ones be refused for more than one message (issue 11).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
+from lapctl.wire.admit import SeqTracker, SeqVerdict, check_size, check_stamp
 from lapctl.wire.decode import Msg, Parser, unpack
-from lapctl.wire.errors import WireDecodeError
+from lapctl.wire.errors import RejectReason, WireDecodeError
 from lapctl.wire.limits import WireLimits
 from lapctl.wire.messages import Envelope
 
 T = TypeVar("T")
+
+#: A seq jump larger than this is a resynchronisation, not that many lost messages.
+MAX_COUNTED_GAP = 1000
 
 
 class Mailbox(Generic[T]):
@@ -29,8 +36,9 @@ class Mailbox(Generic[T]):
     """
 
     __slots__ = (
-        "_limits", "_parser", "counters", "future_tolerance_ns", "last_error", "last_raw",
-        "latest", "name", "recv_ns", "rejected", "seq", "stale_after_ns", "stamp_ns",
+        "_inner_stamp", "_limits", "_parser", "_seqs", "counters", "future_tolerance_ns",
+        "last_error", "last_raw", "latest", "name", "recv_ns", "rejected", "seq",
+        "stale_after_ns", "stamp_ns",
     )
 
     def __init__(
@@ -40,8 +48,13 @@ class Mailbox(Generic[T]):
         limits: WireLimits,
         stale_after_s: float | None,
         future_tolerance_s: float,
+        inner_stamp: Callable[[Any], int] | None = None,
     ) -> None:
+        """``inner_stamp(body)``: a second stamp in the body judged against the future
+        tolerance too (the keypoint frame's capture stamp)."""
         self.name = name
+        self._inner_stamp = inner_stamp
+        self._seqs = SeqTracker()
         self._parser = parser
         self._limits = limits
         self.stale_after_ns = None if stale_after_s is None else int(stale_after_s * 1e9)
@@ -57,55 +70,75 @@ class Mailbox(Generic[T]):
             # Messages never seen here (lost in transit or overwritten in the ring before the
             # tick drained it), from gaps in the publisher's seq.
             "seq_gap": 0,
+            # A publisher's seq jumped by more than MAX_COUNTED_GAP, or a refused stream
+            # continued and was followed (resynchronised).
+            "seq_resync": 0,
             "stale": 0, "future": 0,
+            # Ticks that found this key's receive ring full: older messages may have been
+            # overwritten unread (the runner counts them, :meth:`note_ring_full`; for a
+            # sequenced stream the exact number lost is ``seq_gap``).
+            "ring_full": 0,
         }
         self.rejected: dict[str, int] = {}
 
-    def offer(self, payload: bytes | bytearray | memoryview, now_ns: int) -> Envelope[T] | None:
-        """Decode and check ``payload`` received at ``now_ns``; the envelope if accepted."""
+    def offer(self, payload: bytes | bytearray | memoryview, now_ns: int,
+              publisher: str = "") -> Envelope[T] | None:
+        """Decode and check ``payload`` received at ``now_ns`` from ``publisher`` (its id where
+        the transport gives one, else one stream); the envelope if accepted."""
         c = self.counters
         c["received"] += 1
         self.last_raw = None
         try:
+            check_size(payload)
             msg = unpack(payload)
             env: Envelope[T] = self._parser(msg, self._limits)
         except WireDecodeError as e:
-            self.rejected[e.reason.value] = self.rejected.get(e.reason.value, 0) + 1
-            self.last_error = str(e)
+            self._reject(e.reason.value, str(e))
             return None
         except Exception as e:  # a decoder bug must not take the loop down either
-            self.rejected["internal"] = self.rejected.get("internal", 0) + 1
-            self.last_error = f"decoder error {type(e).__name__}: {e}"
+            self._reject("internal", f"decoder error {type(e).__name__}: {e}")
             return None
         self.last_raw = msg
         stamp = env.stamp_ns
-        if stamp > now_ns + self.future_tolerance_ns:
-            c["future"] += 1
-            self.last_error = f"stamp {(stamp - now_ns) * 1e-6:.1f} ms in the future"
+        try:
+            check_stamp(stamp, now_ns, self.future_tolerance_ns, self.stale_after_ns)
+            if self._inner_stamp is not None:
+                check_stamp(self._inner_stamp(env.body), now_ns, self.future_tolerance_ns,
+                            None, "frame_stamp_ns")
+        except WireDecodeError as e:
+            c["future" if e.reason is RejectReason.FUTURE else "stale"] += 1
+            self._reject(e.reason.value, str(e))
             return None
-        if self.stale_after_ns is not None and now_ns - stamp > self.stale_after_ns:
-            c["stale"] += 1
-            self.last_error = f"stale on arrival ({(now_ns - stamp) * 1e-6:.1f} ms old)"
+        j = self._seqs.judge(publisher, env.seq, stamp)
+        v = j.verdict
+        if v is SeqVerdict.DUPLICATE:
+            c["duplicate"] += 1
+            self.last_error = f"duplicate seq {env.seq}"
             return None
-        if env.seq <= self.seq:
-            if env.seq == self.seq and stamp == self.stamp_ns:
-                c["duplicate"] += 1
-                self.last_error = f"duplicate seq {env.seq}"
-                return None
-            if stamp > self.stamp_ns:  # the publisher restarted its count
-                c["seq_reset"] += 1
-            else:
-                c["out_of_order"] += 1
-                self.last_error = f"seq {env.seq} after {self.seq}"
-                return None
-        if self.latest is not None and env.seq > self.seq + 1 and stamp > self.stamp_ns:
-            c["seq_gap"] += env.seq - self.seq - 1
+        if v is SeqVerdict.OUT_OF_ORDER:
+            c["out_of_order"] += 1
+            self.last_error = f"seq {env.seq} after {self.seq}"
+            return None
+        if v is SeqVerdict.RESTART:
+            c["seq_reset"] += 1
+        elif v is SeqVerdict.RESYNC or j.gap > MAX_COUNTED_GAP:
+            c["seq_resync"] += 1
+        elif j.gap:
+            c["seq_gap"] += j.gap
         self.seq = env.seq
         self.stamp_ns = stamp
         self.recv_ns = now_ns
         self.latest = env.body
         c["accepted"] += 1
         return env
+
+    def _reject(self, reason: str, error: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        self.last_error = error
+
+    def note_ring_full(self) -> None:
+        """A tick found this key's receive ring full (messages may have been overwritten)."""
+        self.counters["ring_full"] += 1
 
     def age_s(self, now_ns: int) -> float:
         """Seconds since the newest accepted message was stamped; ``inf`` if none yet."""
@@ -118,6 +151,7 @@ class Mailbox(Generic[T]):
         self.latest = None
         self.seq = -1
         self.stamp_ns = 0
+        self._seqs.clear()
 
     def snapshot(self) -> dict[str, Any]:
         """Counters as plain data: ``received``, ``accepted``, ``rejected`` by reason, ..."""

@@ -63,7 +63,7 @@ def test_stale_and_future_stamps(cfg: LapctlConfig, mb: Mailbox) -> None:
     assert mb.offer(js(cfg, 1, NOW + 51 * MS), NOW) is None
     assert mb.offer(js(cfg, 2, NOW + 40 * MS), NOW) is not None   # within the tolerance
     assert (mb.counters["stale"], mb.counters["future"]) == (1, 1)
-    assert "future" in mb.rejected or mb.counters["future"] == 1
+    assert mb.rejected == {"stale": 1, "future": 1}
 
 
 def test_never_stale_key(cfg: LapctlConfig) -> None:
@@ -80,3 +80,42 @@ def test_decoder_bug_is_contained(cfg: LapctlConfig) -> None:
     assert mb.rejected == {"internal": 1}
     snap = mb.snapshot()
     assert snap["rejected"] == {"internal": 1} and snap["received"] == 1
+
+
+def test_poisoned_seq_and_frame_stamp_cannot_block_the_stream(cfg: LapctlConfig) -> None:
+    """issue 11: seq 1e9 with a frame stamped in 2262 held the daemon in view_lost for good."""
+    from lapctl.controller.types import Keypoint, KeypointFrame
+    from lapctl.wire import encode_keypoints, parse_keypoints
+
+    lim = WireLimits.from_config(cfg)
+    mb = Mailbox("keypoints", parse_keypoints, lim, 0.15, 0.05,
+                 inner_stamp=lambda fr: fr.frame_stamp_ns)
+    tool = (Keypoint("tool1", 640.0, 512.0, 0.08, 1.0),)
+
+    def kp(seq: int, stamp: int, frame: int) -> bytes:
+        return encode_keypoints(KeypointFrame(frame, tool), seq=seq, stamp_ns=stamp)
+
+    assert mb.offer(kp(1, NOW, NOW - 5 * MS), NOW) is not None
+    assert mb.offer(kp(10**9, NOW, 2**63 - 1), NOW) is None                   # frame in 2262
+    assert mb.offer(kp(10**9, NOW, NOW + 10_000 * MS), NOW) is None           # frame now + 10 s
+    assert mb.rejected == {"future": 2} and mb.counters["future"] == 2
+    # A valid frame with seq 1e9 (accepted), then the publisher's own seq: followed at once.
+    assert mb.offer(kp(10**9, NOW + 1 * MS, NOW - 4 * MS), NOW + 1 * MS) is not None
+    assert all(mb.offer(kp(i, NOW + i * MS, NOW + i * MS - 5 * MS), NOW + i * MS) is not None
+               for i in range(2, 20))
+    assert mb.counters["seq_reset"] == 1 and mb.counters["seq_gap"] == 0
+    assert mb.counters["seq_resync"] == 1  # the jump to 1e9, not counted as lost messages
+
+
+def test_target_stamped_1970_is_stale(cfg: LapctlConfig) -> None:
+    from lapctl.wire import parse_target
+
+    mb = Mailbox("target", parse_target, WireLimits.from_config(cfg), 0.15, 0.05)
+    body = {"v": 1, "seq": 1, "stamp_ns": 1, "id": "t", "phase": "work", "uv": [1.0, 2.0]}
+    assert mb.offer(msgpack.packb(body), NOW) is None
+    assert mb.rejected == {"stale": 1}
+
+
+def test_oversized_payload_is_refused_unread(cfg: LapctlConfig, mb: Mailbox) -> None:
+    assert mb.offer(b"\x00" * (64 * 1024 + 1), NOW) is None
+    assert mb.rejected == {"too_large": 1} and mb.last_raw is None

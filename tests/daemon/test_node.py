@@ -23,6 +23,7 @@ from lapctl.config import LapctlConfig
 from lapctl.daemon import Daemon, Notifier, Tick
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.safety import SupervisorState
+from lapctl.security.audit import caller_attachment
 from lapctl.wire import (
     decode_ctl_reply,
     decode_joint_velocity,
@@ -154,10 +155,13 @@ class Rig:
 
     def ctl(self, cmd: str, strategy: str | None = None) -> Any:
         """A ctl query over Zenoh; the daemon answers it in the next cycles."""
-        return self.ctl_raw(encode_ctl_request(cmd, strategy, seq=0, stamp_ns=time.time_ns()))
+        return self.ctl_raw(encode_ctl_request(cmd, strategy, seq=next(self.seq),
+                                               stamp_ns=self.now))
 
     def ctl_raw(self, payload: bytes) -> Any:
-        replies = self.client.get(self.keys.ctl, payload=payload, timeout=3.0)
+        # Identified by its session's link (the gate refuses anonymous ctl over Zenoh).
+        replies = self.client.get(self.keys.ctl, payload=payload, timeout=3.0,
+                                  attachment=caller_attachment(self.client, "test"))
         got: list[Any] = []
         deadline = time.monotonic() + 3.0
         while not got and time.monotonic() < deadline:
@@ -431,6 +435,39 @@ def test_estop_and_reset(rig: Rig) -> None:
     np.testing.assert_allclose(rig.run(60)[-1], QD)
 
 
+def test_estop_key_acts_first_in_the_next_tick(rig: Rig) -> None:
+    """issue 11: an estop behind a full ctl ring and full input rings stops in the very next
+    tick, before any input or request of that tick is read; no reply or identity needed."""
+    from lapctl.wire import decode_ctl_reply, encode_estop
+
+    rig.enable_and_move(QD)
+    c = rig.client
+    att = caller_attachment(c, "flood")
+    replies = [c.get(rig.keys.ctl, payload=b"\xc1", attachment=att, timeout=3.0)
+               for _ in range(100)]
+    for _ in range(100):
+        rig.pub_kp.put(b"\xc1")
+    c.put(rig.keys.estop, encode_estop("console1", "test", seq=1, stamp_ns=rig.now))
+    time.sleep(0.5)  # everything has arrived and waits in the rings
+    req0 = rig.d.ctl_gate.counters["requests"]
+    np.testing.assert_array_equal(rig.cycle(), 0.0)       # one tick
+    assert rig.d.supervisor.state is S.ESTOP and rig.adapter.estops == 1
+    assert "estop key from console1: test" in rig.d.supervisor.detail
+    # That same tick then served its budget of the flood, already answering "estop".
+    assert rig.d.ctl_gate.counters["requests"] - req0 > 0
+    got = []
+    time.sleep(0.3)
+    for r in replies:
+        try:
+            x = r.try_recv()
+        except zenoh.ZError:  # no reply: overwritten in the ctl ring, or not served yet
+            continue
+        if x is not None and x.ok is not None:
+            got.append(decode_ctl_reply(x.ok.payload.to_bytes()).body.state)
+    assert got and set(got) == {"estop"}
+    assert rig.d.mb_keypoints.rejected.get("malformed", 0) > 0
+
+
 def test_cycle_exceptions_give_zero_then_fault(rig: Rig) -> None:
     rig.enable_and_move(QD)
     rig.ctrl.raise_on_step = RuntimeError("controller bug")
@@ -472,7 +509,9 @@ def test_strategy_requests(rig: Rig) -> None:
     # A malformed request gets a refusal, not silence.
     rep = rig.ctl_raw(b"\xc1")
     assert not rep.ok and "bad request" in rep.error and rep.state == "idle"
-    assert rig.d.counters["ctl_refused"] == 2
+    # The gate refused the malformed one; the daemon the unknown strategy.
+    assert rig.d.ctl_gate.counters["refused"] == 2 and rig.d.ctl_gate.counters["invalid"] == 1
+    assert rig.d.counters["ctl_refused"] == 1
 
 
 def test_status_and_liveliness(rig: Rig) -> None:

@@ -123,6 +123,10 @@ def big_sessions(endpoint: str, root: str, sessions: int, messages: int,
 
 def main(argv: list[str]) -> int:
     mode, endpoint, root, *rest = argv
+    # A real attacker sits on another machine; here it shares the test's cores, and at normal
+    # priority two spinning clients starve the test's own robot node (its joint state stops,
+    # which is not what is being tested). The daemon competes with them all the same.
+    os.nice(10)
     if mode == "ctl-flood":
         out = ctl_flood(endpoint, root, float(rest[0]), float(rest[1]))
     elif mode == "input-flood":

@@ -75,6 +75,9 @@ class Rig(Protocol):
 
     def ctl_raw(self, payload: bytes, timeout_s: float = 3.0) -> Any: ...
 
+    #: The daemon's router endpoint, for the attack clients.
+    attack_endpoint: str
+
 
 @dataclass
 class Injected:
@@ -486,6 +489,75 @@ def bad_ctl(rig: Rig) -> Injected:
     return Injected(t0, time.time_ns(), len(payloads))
 
 
+# --------------------------------------------------------------------------- attacks (issue 11)
+
+
+def _attack(rig: Rig, *args: str) -> Any:
+    """An attack client of tests/faults/attack.py as its own process, on the daemon's router."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(root) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.Popen(
+        [sys.executable, "-m", "tests.faults.attack", args[0], rig.attack_endpoint,
+         rig.keys.root, *args[1:]], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        env=env, cwd=str(root))
+
+
+def _wait(procs: list[Any], timeout_s: float = 60.0) -> None:
+    for p in procs:
+        _, err = p.communicate(timeout=timeout_s)
+        if p.returncode != 0:
+            raise AssertionError(f"attack client failed: {err.decode()[-500:]}")
+
+
+def ctl_flood(rig: Rig) -> Injected:
+    """Garbage ctl queries from two processes for 2 s, as fast as they go (<= 2 x 2500/s)."""
+    t0 = time.time_ns()
+    _wait([_attack(rig, "ctl-flood", "2500", "2") for _ in range(2)])
+    return Injected(t0, time.time_ns(), 1)
+
+
+def input_flood(rig: Rig) -> Injected:
+    """Malformed messages on every input key at 5 kHz each for 2 s."""
+    t0 = time.time_ns()
+    _wait([_attack(rig, "input-flood", "5000", "2")])
+    return Injected(t0, time.time_ns(), 1000)
+
+
+def poisoned_frame(rig: Rig) -> Injected:
+    """A keypoint frame with seq 1e9 captured at 2^63-1 ns, one captured now + 10 s."""
+    now = time.time_ns()
+    pt = {"id": "tool1", "u": 1000.0, "v": 512.0, "depth_m": 0.08, "conf": 1.0}
+    items = [("keypoints", _pack({"frame_stamp_ns": INT63_MAX, "points": [pt]}, seq=10**9)),
+             ("keypoints", _pack({"frame_stamp_ns": now + 10_000 * MS, "points": [pt]},
+                                 seq=10**9 + 1))]
+    return _send(rig, items)
+
+
+def replayed_ctl(rig: Rig) -> Injected:
+    """The bytes of a ``ctl`` request (``strategy``: read only) sent again at once."""
+    t0 = time.time_ns()
+    payload = _pack({"cmd": "strategy"}, seq=time.time_ns())
+    first = rig.ctl_raw(payload)
+    again = rig.ctl_raw(payload)
+    if first is None or not first.ok or again is None or again.ok:
+        raise AssertionError(f"replayed ctl: first {first}, again {again}")
+    return Injected(t0, time.time_ns(), 1)
+
+
+def big_payloads(rig: Rig) -> Injected:
+    """Five sessions one after the other, each sending 10 x 1 MB on in/keypoints and an unused
+    key: refused by the daemon's transport (no counter sees them); the loop runs on."""
+    t0 = time.time_ns()
+    _wait([_attack(rig, "big-sessions", "5", "10", "1000000")])
+    return Injected(t0, time.time_ns(), 1)
+
+
 def _hook(rig: Rig, **req: Any) -> None:
     rig.put(f"{rig.keys.root}/{INJECT_KEY}", bytes(msgpack.packb(req)))
 
@@ -596,7 +668,17 @@ FAULTS: list[Fault] = [
     Fault("garbage_flood", "malformed keypoint messages at 1 kHz for 1 s", "drop",
           "counters.inputs.in/keypoints.rejected.malformed", garbage_flood),
     Fault("bad_ctl", "ctl queries: garbage, unknown cmd, wrong type, no / unknown strategy",
-          "drop", "counters.ctl_refused", bad_ctl),
+          "drop", "counters.ctl.refused", bad_ctl),
+    Fault("ctl_flood", "garbage ctl queries from 2 processes, as fast as they go, for 2 s",
+          "drop", "counters.ctl.busy", ctl_flood),
+    Fault("input_flood", "malformed messages on every input key at 5 kHz each for 2 s", "drop",
+          f"{_IN}.rejected.malformed", input_flood),
+    Fault("poisoned_frame", "keypoint frames with seq 1e9 captured at 2^63-1 ns and now + 10 s",
+          "drop", "counters.inputs.in/keypoints.rejected.future", poisoned_frame),
+    Fault("replayed_ctl", "the bytes of a ctl request sent again at once", "drop",
+          "counters.ctl.replayed", replayed_ctl),
+    Fault("big_payloads", "5 sessions each sending 10 x 1 MB (dropped by the transport)", "drop",
+          "counters.cycles", big_payloads),
     Fault("keypoint_dropout", "no keypoints for 0.4 s", "hold", "counters.holds",
           keypoint_dropout, ("keypoints_stale", "view_lost"), 150.0, recovery=AUTO),
     Fault("joint_state_gap", "no joint state for 0.15 s", "hold", "counters.holds",

@@ -36,7 +36,9 @@ import msgpack
 import numpy as np
 import zenoh
 
+from lapctl.commands.ctl import next_seq
 from lapctl.config import LapctlConfig, load_config
+from lapctl.security.audit import caller_attachment
 from lapctl.wire import (
     decode_ctl_reply,
     decode_status,
@@ -368,6 +370,11 @@ class Bench:
                                      env=child_env(), cwd=str(REPO_ROOT))
         self.t_start_ns = time.time_ns()
 
+    @property
+    def attack_endpoint(self) -> str:
+        """The daemon's own router, where the attack clients connect (tests/faults/attack.py)."""
+        return endpoint(self.port)
+
     # -- raw publishing
     def publisher(self, key: str) -> Any:
         """A publisher on ``key`` (a full key expression), declared once; congestion control
@@ -413,11 +420,14 @@ class Bench:
     # -- ctl
     def ctl(self, cmd: str, strategy: str | None = None, timeout_s: float = 3.0) -> Any:
         """One ``ctl`` request; the decoded reply (None when none came in time)."""
-        payload = encode_ctl_request(cmd, strategy, seq=0, stamp_ns=time.time_ns())
+        payload = encode_ctl_request(cmd, strategy, seq=next_seq(), stamp_ns=time.time_ns())
         return self.ctl_raw(payload, timeout_s)
 
     def ctl_raw(self, payload: bytes, timeout_s: float = 3.0) -> Any:
-        for reply in self.session.get(self.keys.ctl, payload=payload, timeout=timeout_s):
+        # Identified as the lab router (a live link of the daemon), as an operator console is.
+        att = caller_attachment(self.session, "fault-bench")
+        for reply in self.session.get(self.keys.ctl, payload=payload, timeout=timeout_s,
+                                      attachment=att):
             if reply.ok is not None:
                 return decode_ctl_reply(reply.ok.payload.to_bytes()).body
         return None

@@ -79,7 +79,7 @@ def vd(cfg: LapctlConfig) -> Iterator[VirtualDaemon]:
 def test_after_a_gap_longer_than_the_validity_the_command_ramps_from_rest(
         vd: VirtualDaemon) -> None:
     vd.ctrl.qd = QD.copy()
-    reply = vd.d.handle_ctl(encode_ctl_request("enable", seq=0, stamp_ns=vd.now), vd.now)
+    reply = vd.d.handle_ctl(encode_ctl_request("enable", seq=1, stamp_ns=vd.now), vd.now)
     assert reply.ok
     outs = [vd.cycle() for _ in range(40)]
     np.testing.assert_allclose(outs[-1], QD)           # ramped up, running at QD
@@ -93,7 +93,7 @@ def test_after_a_gap_longer_than_the_validity_the_command_ramps_from_rest(
 def test_within_the_validity_the_command_continues(vd: VirtualDaemon) -> None:
     """The same, with a gap shorter than the validity: the robot is still moving, no ramp."""
     vd.ctrl.qd = QD.copy()
-    assert vd.d.handle_ctl(encode_ctl_request("enable", seq=0, stamp_ns=vd.now), vd.now).ok
+    assert vd.d.handle_ctl(encode_ctl_request("enable", seq=2, stamp_ns=vd.now), vd.now).ok
     for _ in range(40):
         vd.cycle()
     valid_ms = vd.cfg.watchdog.command_valid_for_s * 1e3

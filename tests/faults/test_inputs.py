@@ -40,6 +40,8 @@ def test_fault(bench: Bench, fault: Fault) -> None:
 
 
 def test_flood_losses_are_counted(bench: Bench) -> None:
+    """Joint state at 10 times its rate: the ring of 64 a tick reads nearly all of it (issue 11:
+    before, a ring of one lost most of a flood); what it misses is counted from the seq."""
     bench.ensure_active()
     before = bench.latest()["counters"]["inputs"]["in/joint_state"]
     sent0 = bench.robot.sent["joint_state"]
@@ -50,9 +52,9 @@ def test_flood_losses_are_counted(bench: Bench) -> None:
     time.sleep(0.3)
     after = bench.latest()["counters"]["inputs"]["in/joint_state"]
     received = after["received"] - before["received"]
-    assert sent > 3 * received, (sent, received)  # most of the flood never reached the mailbox
+    assert received >= 0.9 * sent, (sent, received)
     lost = after.get("seq_gap", 0) - before.get("seq_gap", 0)
-    assert lost >= 0.8 * (sent - received), (sent, received, lost)
+    assert lost <= max(0, sent - received) + 30, (sent, received, lost)
 
 
 def test_whole_run_safe_and_clean_exit(bench: Bench) -> None:

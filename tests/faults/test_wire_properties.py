@@ -427,6 +427,7 @@ def test_mailbox_never_raises_and_accounts_for_every_message(
     q = [0.5 * (lo + hi) for lo, hi in zip(limits.q_min_rad, limits.q_max_rad, strict=True)]
     now = 1_700_000_000_000_000_000
     accepted: list[tuple[int, int]] = []
+    resyncs0 = 0
     for payload, rel_stamp, seq, advance in offers:
         now += advance
         stamp = max(0, now + rel_stamp)
@@ -440,13 +441,17 @@ def test_mailbox_never_raises_and_accounts_for_every_message(
         assert env.stamp_ns <= now + int(tol_s * 1e9)
         if stale_s is not None:
             assert now - env.stamp_ns <= int(stale_s * 1e9)
-        # Newer seq, or an older seq with a newer stamp (the publisher restarted).
-        assert env.seq > before[0] or env.stamp_ns > before[1]
+        # Newer seq, or an older seq with a newer stamp (the publisher restarted), or a stream
+        # that continued a refused message (followed: resynchronised).
+        resyncs = mb.counters["seq_resync"]
+        assert env.seq > before[0] or env.stamp_ns > before[1] or resyncs > resyncs0
+        resyncs0 = resyncs
         assert mb.age_s(now) == (now - env.stamp_ns) * 1e-9
         accepted.append((env.seq, env.stamp_ns))
     c = mb.counters
-    refused = (c["out_of_order"] + c["duplicate"] + c["stale"] + c["future"]
-               + sum(mb.rejected.values()))
+    # Stale and future stamps are counted in ``rejected`` too (issue 11).
+    assert c["stale"] == mb.rejected.get("stale", 0) and c["future"] == mb.rejected.get("future", 0)
+    refused = c["out_of_order"] + c["duplicate"] + sum(mb.rejected.values())
     assert c["received"] == len(offers) == c["accepted"] + refused
     assert c["accepted"] == len(accepted)
     assert "internal" not in mb.rejected  # no decoder bug surfaced as a generic exception
