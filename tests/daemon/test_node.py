@@ -452,7 +452,7 @@ def test_estop_key_acts_first_in_the_next_tick(rig: Rig) -> None:
     req0 = rig.d.ctl_gate.counters["requests"]
     np.testing.assert_array_equal(rig.cycle(), 0.0)       # one tick
     assert rig.d.supervisor.state is S.ESTOP and rig.adapter.estops == 1
-    assert "estop key from console1: test" in rig.d.supervisor.detail
+    assert "estop key from console1: test" in [r.error for r in rig.d.audit.recent()]
     # That same tick then served its budget of the flood, already answering "estop".
     assert rig.d.ctl_gate.counters["requests"] - req0 > 0
     got = []
