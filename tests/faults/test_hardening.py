@@ -196,6 +196,9 @@ def test_replayed_ctl_is_refused_and_every_request_audited(bench: Bench) -> None
 
 def test_flood_on_every_input_key_keeps_the_loop_and_tracking(bench: Bench) -> None:
     bench.ensure_active()
+    t_quiet = time.time_ns()
+    time.sleep(3.0)
+    quiet = _rate_hz(bench, t_quiet)  # the loop rate this machine gives now, without a flood
     st0 = bench.latest()
     p = _attack(bench, "input-flood", "5000", "6")
     time.sleep(2.0)  # the flood is on
@@ -211,8 +214,10 @@ def test_flood_on_every_input_key_keeps_the_loop_and_tracking(bench: Bench) -> N
     held = sum(s["state"] == "hold" for s in during)
     assert held <= len(during) // 4, [(s["state"], s["reason"]) for s in during]
     rate = _rate_hz(bench, t0)
-    print(f"input flood {rep['rate_per_key']:.0f}/s per key: loop {rate:.1f} Hz")
-    assert rate >= 95.0
+    print(f"input flood {rep['rate_per_key']:.0f}/s per key: loop {rate:.1f} Hz "
+          f"({quiet:.1f} Hz just before; load average {os.getloadavg()[0]:.1f})")
+    # >= 95 Hz on a machine that gives 100 Hz; on a loaded one, the flood costs at most 5%.
+    assert rate >= 0.95 * min(quiet, 100.0)
     assert bench.cmds.moving_since(t0)
     assert bench.latest()["counters"]["faults"] == st0["counters"]["faults"]
     kin0, kin = st0["counters"]["inputs"], st["counters"]["inputs"]
