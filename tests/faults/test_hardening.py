@@ -210,7 +210,8 @@ def test_flood_on_every_input_key_keeps_the_loop_and_tracking(bench: Bench) -> N
     during = [s for s in bench.status.since(t0) if s["uptime_s"] * 1e9 + bench.t_start_ns < t1]
     assert during, "no status during the flood"
     # Nothing latched, tracking on (a loaded machine may hold a tick for a late joint state).
-    assert not [s for s in during if s["state"] not in ("active", "hold")]
+    assert not [(s["state"], s["reason"], s["detail"]) for s in during
+                if s["state"] not in ("active", "hold")]
     held = sum(s["state"] == "hold" for s in during)
     assert held <= len(during) // 4, [(s["state"], s["reason"]) for s in during]
     rate = _rate_hz(bench, t0)
