@@ -106,6 +106,7 @@ class Adapter(ABC):
             )
         self.lifecycle = Lifecycle.UNCONFIGURED
         self.message = ""
+        self._stops_at_write = 0
         self.counters: dict[str, int] = {
             "writes": 0, "refused": 0, "stops": 0, "estops": 0, "errors": 0, "read_errors": 0,
         }
@@ -227,6 +228,9 @@ class Adapter(ABC):
         if qd.shape != (self.n,) or not np.isfinite(qd).all() or (np.abs(qd) > self._qd_max).any():
             self.counters["refused"] += 1
             raise AdapterError(f"adapter {self.name}: unsafe command refused: {qd!r}")
+        # The stops so far: a subclass whose hand-over can block compares before sending
+        # (:meth:`stopped_since_write`), so a command overtaken by a stop is not sent.
+        self._stops_at_write = self.counters["stops"] + self.counters["estops"]
         self._on_write(qd, int(valid_until_ns))
         self.counters["writes"] += 1
 
@@ -243,6 +247,11 @@ class Adapter(ABC):
             self.counters["read_errors"] += 1
             self.message = f"read failed: {type(e).__name__}: {e}"
             return []
+
+    def stopped_since_write(self) -> bool:
+        """True when :meth:`stop` or :meth:`estop` ran since the current :meth:`write` began
+        (e.g. the stall watchdog's stop while the write was blocked)."""
+        return self.counters["stops"] + self.counters["estops"] != self._stops_at_write
 
     def stop(self) -> None:
         """Bring the robot to rest now (zero velocity). Never raises."""

@@ -14,6 +14,7 @@ import contextlib
 import time
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from hw_adapters.base import Adapter, Array, HardwareLimits
@@ -110,6 +111,11 @@ class ZenohAdapter(Adapter):
         return out
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
+        if self.stopped_since_write() and bool(np.any(qd_rad_s)):
+            # A stop (the stall watchdog's) went out while this write waited: the robot is at
+            # rest, and this command was limited against what it ran before. Not sent.
+            self.counters["overtaken"] = self.counters.get("overtaken", 0) + 1
+            return
         self._put(qd_rad_s, valid_until_ns)
 
     def _on_stop(self) -> None:
