@@ -58,11 +58,13 @@ from lapctl.wire.messages import CtlReply, Envelope
 Array = NDArray[np.float64]
 _log = logging.getLogger("lapctl.spine")
 
-#: How long a command may take from its instant to the robot [ns] (handing it over, transport).
-#: When the previous command expires within this margin after ``send_ns`` nobody can tell
-#: whether the robot still runs it on arrival or is at rest: the tick then sends zero (a stop,
-#: never rate-limited) and ramps from rest afterwards. Counted as ``expiry_stops``.
-HANDOFF_MARGIN_NS = 2_000_000
+#: How long a command may take from its instant to the robot [ns] (handing it over, transport,
+#: and the preemption of a loaded machine between the two: 2 ms was seen exceeded beside two
+#: CPU hogs). When the previous command expires within this margin after ``send_ns`` nobody can
+#: tell whether the robot still runs it on arrival or is at rest: the tick then sends zero (a
+#: stop, never rate-limited) and ramps from rest afterwards. Counted as ``expiry_stops``. A
+#: hand-over delayed beyond the margin can still meet a robot at rest.
+HANDOFF_MARGIN_NS = 10_000_000
 
 
 class Command(StrEnum):
