@@ -342,14 +342,15 @@ class Tick:
         if from_rest:
             self.filter.reset()
         go = allow and out is not None
-        if go and unsure:
-            self.counters["expiry_stops"] += 1
-            go = False
         if go and (inp.joint_state.age_s(send_ns) > self._js_timeout_s
                    or inp.keypoints.age_s(send_ns) > self._kp_timeout_s):
             # Fresh at the tick's time, stale at the command's instant (a slow tick): no
-            # motion from inputs older than the watchdog allows; the next tick holds.
+            # motion from inputs older than the watchdog allows; the next tick holds. Judged
+            # before the hand-over margin: stale data is the cause to report.
             self.counters["stale_at_send"] += 1
+            go = False
+        if go and unsure:
+            self.counters["expiry_stops"] += 1
             go = False
         cmd = self.filter.apply(out.qd, q) if go and out is not None else self.filter.stop()
         flags = self.filter.last_flags
