@@ -20,7 +20,6 @@ from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.tips import TipState, TipTracker
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
-from lapctl.gp.fallback import bounded_mean
 from lapctl.gp.horizon import gp_horizon
 from lapctl.kinematics.rcm import RcmModel, RcmState
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
@@ -529,16 +528,9 @@ class Controller:
             Z = self._features(s_bar[:-1], steps, q, lag)
             gpc = self.cfg.gp
             realized = None if lag is None else (steps - lag[0]) @ J.T
-            if self.lean:  # the same numbers in one pass (lapctl/gp/horizon.py)
-                mu, var_gp, sigma = gp_horizon(
-                    self.gp, Z, steps @ J.T, realized, Sigma0, p.dt_s, gpc.mean_max_ratio,
-                    gpc.min_confidence, gpc.process_noise_variance)
-            else:
-                mu, var_gp = self.gp.predict(Z)
-                mu = bounded_mean(mu, var_gp, self.gp.prior_variance(Z), steps @ J.T,
-                                  gpc.mean_max_ratio, gpc.min_confidence,
-                                  fallback=self.gp.prior_mean(Z), realized_vel=realized)
-                sigma = propagate_sigma_s(Sigma0, var_gp, p.dt_s, gpc.process_noise_variance)
+            mu, var_gp, sigma = gp_horizon(
+                self.gp, Z, steps @ J.T, realized, Sigma0, p.dt_s, gpc.mean_max_ratio,
+                gpc.min_confidence, gpc.process_noise_variance)
         else:
             mu = np.zeros((p.Np, 2))
             sigma = np.zeros(p.Np + 1)

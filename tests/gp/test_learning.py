@@ -108,24 +108,25 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
     rng = np.random.default_rng(0)
     Zo = np.hstack([rng.uniform(-0.3, 0.3, (40, 2)), rng.uniform(-0.05, 0.05, (40, 6))])
     ctl = Controller(cfg, strategy="visionsafe_enhanced", gp_offline=(Zo, np.full((40, 2), 50.0)))
-    # The spy sits on the reference path's bounded_mean; the lean path (lapctl.gp.horizon) must
-    # give the same cycle, checked at the end.
+    # The spy sits on the bounded_mean the GP step calls (in place); the lean path (lean QP
+    # build and filter) must give the same cycle, checked at the end.
     ctl.set_lean(False)
     lean = Controller(cfg, strategy="visionsafe_enhanced", gp_offline=(Zo, np.full((40, 2), 50.0)))
     assert ctl.gp.n_inputs == names
-    import lapctl.controller.controller as cc
+    import lapctl.gp.horizon as gh
 
     seen: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
     def spy(mu, var, prior, vel, ratio, conf, **kw):  # type: ignore[no-untyped-def]
+        raw = mu.copy()
         out = bounded_mean(mu, var, prior, vel, ratio, conf, **kw)
-        seen.append((mu, vel, out))
+        seen.append((raw, vel, out))
         return out
 
     q = np.array(cfg.robot.q_home_rad)
     ctl.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 1000.0, 512.0, 0.08),)), 0)
     mp = pytest.MonkeyPatch()
-    mp.setattr(cc, "bounded_mean", spy)
+    mp.setattr(gh, "bounded_mean", spy)
     try:
         ctl.step(q, 0)
         p = ctl.params
