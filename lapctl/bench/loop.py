@@ -131,8 +131,8 @@ class BenchNode:
                     self._frame_sub = session.declare_subscriber(
                         self.k.keypoints, lambda _sample: ev.set())
             self.pub = command_publisher(session, self.k.joint_velocity)
-        self.arm = SceneArm(cfg.robot.n_joints, None if self.pub is None else self.pub.put)
-        self.arm._clock = time.time_ns
+        self.arm = SceneArm(cfg.robot.n_joints, None if self.pub is None else self.pub.put,
+                            clock=time.time_ns)
         self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=time.time_ns)
         self.records: list[TickRecord] = []
         self.late_ns: list[int] = []
@@ -175,7 +175,7 @@ class BenchNode:
             self.recoveries += 1
         seq = self.arm.seq
         res = t.run(now, index=self.ticks)
-        self._qd = self.arm.running_at(res.send_ns)
+        self._qd = self.arm.command_at(res.send_ns)
         self.q = self.q + self._qd * self.period_s
         self.active += int(res.output is not None and res.output.active and res.allowed)
         self.ticks += 1

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
-from lapctl.spine import ControllerPort, Tick, TickResult
+from lapctl.spine import ControllerPort, InProcessArm, Tick, TickResult
 from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
 from lapctl.wire.messages import Keypoint, KeypointFrame
 
@@ -82,52 +82,26 @@ class CircleScene:
         self.q = self.q + np.asarray(qd_rad_s, dtype=float) * dt_s
 
 
-class SceneArm:
+class SceneArm(InProcessArm):
     """The scene's arm behind the tick (the hardware boundary of the bench): takes each command,
-    hands it to ``publish`` (encoded as ``out/joint_velocity``, as the zenoh adapter sends it)
-    and runs it until its validity."""
+    hands it to ``publish`` (encoded as ``out/joint_velocity``, as the zenoh adapter sends it,
+    stamped by ``clock``) and runs it until its validity."""
 
     name = "scene"
-    lifecycle = "active"
 
-    def __init__(self, n: int, publish: Callable[[bytes], None] | None = None) -> None:
+    def __init__(self, n: int, publish: Callable[[bytes], None] | None = None,
+                 clock: Callable[[], int] = lambda: 0) -> None:
+        super().__init__(n)
         self.publish = publish
-        self.qd = np.zeros(n)
-        self.valid_until_ns = -1
+        self.clock = clock
         self.seq = 0
-        self.last_stamp_ns = 0
-        self._clock: Callable[[], int] = lambda: 0
-
-    @property
-    def active(self) -> bool:
-        return True
 
     def write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
-        self.qd = np.array(qd_rad_s, dtype=float)
-        self.valid_until_ns = int(valid_until_ns)
+        super().write(qd_rad_s, valid_until_ns)
         if self.publish is not None:
             self.publish(encode_joint_velocity(self.qd, valid_until_ns, seq=self.seq,
-                                               stamp_ns=self._clock()))
+                                               stamp_ns=self.clock()))
         self.seq += 1
-
-    def stop(self) -> None:
-        self.qd = np.zeros_like(self.qd)
-
-    def estop(self) -> None:
-        self.stop()
-
-    def activate(self) -> None:
-        return None
-
-    def deactivate(self) -> None:
-        self.stop()
-
-    def health(self) -> tuple[bool, str]:
-        return True, ""
-
-    def running_at(self, t_ns: int) -> Array:
-        """What the arm runs at ``t_ns``: the command while valid, else zero."""
-        return self.qd if t_ns <= self.valid_until_ns else np.zeros_like(self.qd)
 
 
 class SceneLoop:
@@ -144,9 +118,8 @@ class SceneLoop:
         self.cfg = cfg
         self.scene = scene
         self.dt_ns = round(1e9 / cfg.loop.rate_hz)
-        self.arm = SceneArm(cfg.robot.n_joints, publish)
         self.now_ns = 0
-        self.arm._clock = lambda: self.now_ns
+        self.arm = SceneArm(cfg.robot.n_joints, publish, clock=lambda: self.now_ns)
         self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=lambda: self.now_ns)
         self.k = 0
         self._seq_js = 0
@@ -172,7 +145,7 @@ class SceneLoop:
             t.request("enable", None, now)
             self.recoveries += 1
         res = t.run(now, index=self.k)
-        self._qd = self.arm.running_at(now)
+        self._qd = self.arm.command_at(now)
         self.scene.apply(self._qd, self.dt_ns * 1e-9)
         self.k += 1
         return res

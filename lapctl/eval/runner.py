@@ -26,7 +26,7 @@ from lapctl.exceptions import ConfigError
 from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
-from lapctl.spine import Tick, TickResult
+from lapctl.spine import InProcessArm, Tick, TickResult
 from lapctl.wire.encode import (
     encode_instruments,
     encode_joint_state,
@@ -161,54 +161,26 @@ class BaselineController:
         return None
 
 
-class LockstepRobot:
+class LockstepRobot(InProcessArm):
     """The hardware boundary of a lockstep run: the simulated arm's command interface.
 
     Honours a command until its ``valid_until_ns`` (sim time), as a robot side must: after that,
-    zero. Always active and healthy (the plant has no link to lose).
+    zero; counts the commands that ran out (``expired``). Healthy always (the plant has no link
+    to lose).
     """
 
     name = "lockstep"
-    lifecycle = "active"
 
     def __init__(self, n: int) -> None:
-        self._zero = np.zeros(n)
-        self.qd = self._zero
-        self.valid_until_ns = -1
+        super().__init__(n)
         self.expired = 0
-
-    @property
-    def active(self) -> bool:
-        return True
-
-    def write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
-        self.qd = np.array(qd_rad_s, dtype=float)
-        self.valid_until_ns = int(valid_until_ns)
-
-    def stop(self) -> None:
-        self.qd = self._zero
-        self.valid_until_ns = -1
-
-    def estop(self) -> None:
-        self.stop()
-
-    def activate(self) -> None:
-        return None
-
-    def deactivate(self) -> None:
-        self.stop()
-
-    def health(self) -> tuple[bool, str]:
-        return True, ""
 
     def command_at(self, t_ns: int) -> Array:
         """What the arm runs at sim time ``t_ns`` [ns] (n,) [rad/s]."""
-        if t_ns > self.valid_until_ns:
-            if self.valid_until_ns >= 0:
-                self.expired += 1
-                self.valid_until_ns = -1
-            return self._zero
-        return self.qd
+        if t_ns > self.valid_until_ns >= 0:
+            self.expired += 1
+            self.valid_until_ns = -1
+        return super().command_at(t_ns)
 
 
 class LockstepInputs:

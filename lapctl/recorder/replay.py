@@ -30,6 +30,7 @@ import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
+from lapctl.spine import InProcessArm
 from lapctl.spine import Tick as SpineTick
 
 from .schemas import CH_COMMAND, CH_CYCLE, CH_IN_PREFIX, CH_STATE
@@ -179,46 +180,24 @@ class ReplayReport:
         return d
 
 
-class ReplayAdapter:
+class ReplayAdapter(InProcessArm):
     """The robot as the recording saw it: lifecycle and health from each tick's ``cycle``
-    record (``adapter_active``, ``adapter_ok``, ``adapter_detail``); writes are kept."""
+    record (``adapter_active``, ``adapter_ok``, ``adapter_detail``); the last write is kept
+    in ``last`` (command (n,) [rad/s], valid until [ns])."""
 
     name = "replay"
 
     def __init__(self, n: int) -> None:
-        self._active = True
-        self.healthy: tuple[bool, str] = (True, "")
+        super().__init__(n)
         self.last: tuple[np.ndarray, int] = (np.zeros(n), 0)
-
-    @property
-    def active(self) -> bool:
-        return self._active
-
-    @property
-    def lifecycle(self) -> str:
-        return "active" if self._active else "inactive"
 
     def set_recorded(self, active: bool, ok: bool, detail: str) -> None:
         self._active = active
         self.healthy = (ok, detail)
 
     def write(self, qd_rad_s: np.ndarray, valid_until_ns: int) -> None:
-        self.last = (np.array(qd_rad_s, dtype=float), int(valid_until_ns))
-
-    def stop(self) -> None:
-        return None
-
-    def estop(self) -> None:
-        self._active = False
-
-    def activate(self) -> None:
-        self._active = True
-
-    def deactivate(self) -> None:
-        self._active = False
-
-    def health(self) -> tuple[bool, str]:
-        return self.healthy
+        super().write(qd_rad_s, valid_until_ns)
+        self.last = (self.qd, self.valid_until_ns)
 
 
 class Replayer:

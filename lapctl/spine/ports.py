@@ -1,8 +1,8 @@
 """What the tick needs from outside: the controller, the adapter (robot), the recorder, a clock.
 
-Protocols only: :class:`lapctl.controller.Controller`, :class:`hw_adapters.base.Adapter` and
-:class:`lapctl.recorder.Recorder` satisfy them; runners (eval, replay, bench) pass their own
-implementations at the hardware boundary.
+Protocols: :class:`lapctl.controller.Controller`, :class:`hw_adapters.base.Adapter` and
+:class:`lapctl.recorder.Recorder` satisfy them. :class:`InProcessArm` is the hardware boundary of
+the runners that keep the robot in the tick's own process (eval, replay, bench, tests).
 """
 
 from __future__ import annotations
@@ -71,4 +71,57 @@ class RecorderPort(Protocol):
     def close(self) -> Any: ...
 
 
-__all__ = ["AdapterPort", "Clock", "ControllerPort", "RecorderPort"]
+class InProcessArm:
+    """A robot in the tick's own process, satisfying :class:`AdapterPort`.
+
+    The lifecycle of :class:`hw_adapters.base.Adapter`: ``estop`` and ``deactivate`` stop it and
+    make it inactive, ``activate`` makes it active again (the tick's reset does). It keeps the
+    last command (n,) [rad/s] with its validity [ns] and runs it only until then
+    (:meth:`command_at`). :meth:`health` reports ``healthy``.
+    """
+
+    name = "in-process"
+
+    def __init__(self, n: int) -> None:
+        self._zero = np.zeros(n)
+        self.qd: np.ndarray = self._zero
+        self.valid_until_ns = -1
+        self.healthy: tuple[bool, str] = (True, "")
+        self._active = True
+
+    @property
+    def active(self) -> bool:
+        return self._active
+
+    @property
+    def lifecycle(self) -> str:
+        return "active" if self._active else "inactive"
+
+    def write(self, qd_rad_s: np.ndarray, valid_until_ns: int) -> None:
+        self.qd = np.array(qd_rad_s, dtype=float)
+        self.valid_until_ns = int(valid_until_ns)
+
+    def stop(self) -> None:
+        self.qd = self._zero
+        self.valid_until_ns = -1
+
+    def estop(self) -> None:
+        self.stop()
+        self._active = False
+
+    def activate(self) -> None:
+        self._active = True
+
+    def deactivate(self) -> None:
+        self.stop()
+        self._active = False
+
+    def health(self) -> tuple[bool, str]:
+        return self.healthy
+
+    def command_at(self, t_ns: int) -> np.ndarray:
+        """What the arm runs at ``t_ns`` [ns]: the command while valid, else zero (n,) [rad/s]."""
+        return self.qd if t_ns <= self.valid_until_ns else self._zero
+
+
+__all__ = ["AdapterPort", "Clock", "ControllerPort", "InProcessArm", "RecorderPort"]

@@ -21,7 +21,7 @@ from lapctl.config import load_config
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
 from lapctl.recorder import Recorder, recording_files, recording_metadata
-from lapctl.spine import Tick
+from lapctl.spine import InProcessArm, Tick
 from lapctl.wire.encode import encode_joint_state, encode_keypoints
 from lapctl.wire.messages import Keypoint, KeypointFrame
 
@@ -58,50 +58,17 @@ def raw(payload: bytes) -> dict[str, object]:
     return dict(msgpack.unpackb(payload, raw=False))
 
 
-class PerfectArm:
-    """The robot of the synthetic loop: ``q += qd dt`` with the command while it is valid.
-
-    ``healthy`` False makes it report a fault (the supervisor's adapter rule)."""
+class PerfectArm(InProcessArm):
+    """The robot of the synthetic loop: ``q += qd dt`` with the command while it is valid."""
 
     name = "perfect"
 
     def __init__(self, q: np.ndarray) -> None:
+        super().__init__(len(q))
         self.q = q.copy()
-        self.qd = np.zeros_like(q)
-        self.valid_until_ns = -1
-        self.healthy = True
-        self._active = True
-
-    @property
-    def active(self) -> bool:
-        return self._active
-
-    @property
-    def lifecycle(self) -> str:
-        return "active" if self._active else "inactive"
-
-    def write(self, qd: np.ndarray, valid_until_ns: int) -> None:
-        self.qd = np.array(qd, dtype=float)
-        self.valid_until_ns = valid_until_ns
-
-    def stop(self) -> None:
-        self.qd = np.zeros_like(self.q)
-
-    def estop(self) -> None:
-        self.stop()
-        self._active = False
-
-    def activate(self) -> None:
-        self._active = True
-
-    def deactivate(self) -> None:
-        self._active = False
-
-    def health(self) -> tuple[bool, str]:
-        return (True, "") if self.healthy else (False, "arm reports a fault")
 
     def advance(self, now_ns: int, dt_s: float) -> np.ndarray:
-        qd = self.qd if now_ns <= self.valid_until_ns else np.zeros_like(self.q)
+        qd = self.command_at(now_ns)
         self.q = self.q + qd * dt_s
         return qd
 
@@ -172,9 +139,9 @@ def make_recording(
         if switch_at is not None and k == switch_at[0]:
             tick.request("set_strategy", switch_at[1], now)
         if fault_at is not None and k == fault_at[0]:
-            arm.healthy = False
+            arm.healthy = (False, "arm reports a fault")
         if fault_at is not None and k == fault_at[1]:
-            arm.healthy = True
+            arm.healthy = (True, "")
             tick.request("reset", None, now)
         enable_at = [ENABLE_AT] + ([fault_at[1] + 2] if fault_at is not None else [])
         if k in enable_at:
