@@ -28,6 +28,9 @@ e-stop request                             estop
 The RCM rules apply when a ``[robot.trocar]`` is configured (``rcm_limits_m``); the error is the
 controller's model error at the measured joints (:attr:`CycleCheck.rcm_error_m`).
 
+A cycle that breaks several hold rules names one: late ticks, a stall, the deadman, no state,
+stale joint state, stale keypoints, the RCM error, a lost view, a solve failure, in that order.
+
 Faults are only raised while engaged (``active`` or ``hold``): idle already commands zero.
 """
 
@@ -234,6 +237,10 @@ class Supervisor:
             # arm holds still while the loop cannot keep time and resumes once it does. Not
             # latched (issue 11: a flood latched a fault); a hung loop is the stall watchdog's.
             cause, detail = Reason.OVERRUNS, f"{self._late_streak} late ticks in a row"
+        elif stall:
+            # Before the input ages: a tick after a hung loop finds its inputs old because the
+            # loop hung, so the stall is the cause to name.
+            cause = Reason.STALL
         elif wd.deadman_required and not (c.deadman_held and c.deadman_age_s <= wd.deadman_timeout_s):
             cause = Reason.DEADMAN
             fresh = c.deadman_age_s <= wd.deadman_timeout_s
@@ -244,8 +251,6 @@ class Supervisor:
             cause, detail = Reason.JOINT_STATE_STALE, _age_text(c.joint_state_age_s)
         elif c.keypoints_age_s > wd.keypoint_timeout_s:
             cause, detail = Reason.KEYPOINTS_STALE, _age_text(c.keypoints_age_s)
-        elif stall:
-            cause = Reason.STALL
         elif rcm_over:
             assert self.rcm_limits_m is not None
             cause, detail = Reason.RCM_ERROR, _mm_text(c.rcm_error_m, self.rcm_limits_m[0])

@@ -702,9 +702,9 @@ FAULTS: list[Fault] = [
           "counters.solve_failed", solver_nan, ("solver_failures",), hooks=True,
           recovery=RESET, needs_solving=True),
     Fault("loop_stall", "one adapter write blocks the loop for 0.2 s", "hold",
-          # After 0.2 s without a tick the first one may find the keypoints (150 ms timeout)
-          # stale before it reports the stall (the supervisor names the first cause it checks).
-          "counters.stalls", loop_stall, ("stall", "joint_state_stale", "keypoints_stale"),
+          # The first tick after the 0.2 s finds its inputs old (keypoints 150 ms timeout); the
+          # supervisor names the stall before the input ages.
+          "counters.stalls", loop_stall, ("stall",),
           hooks=True, recovery=AUTO),
     Fault("adapter_raise_brief", "adapter write raises RuntimeError for 3 cycles", "hold",
           "counters.cycle_errors", adapter_raise_brief, ("cycle_error",), hooks=True,

@@ -257,6 +257,19 @@ def test_stall_holds_for_the_stop_cycles(wd: WatchdogConfig) -> None:
     assert 1 + run_healthy_until_active(sv) == wd.stop_cycles
 
 
+def test_a_stall_is_named_before_the_input_ages_it_caused(wd: WatchdogConfig) -> None:
+    sv = active(wd)
+    sv.note_stall()
+    c = healthy()
+    c.keypoints_age_s = wd.keypoint_timeout_s + 0.06  # the loop hung: the inputs look old
+    c.joint_state_age_s = wd.joint_state_timeout_s + 0.01
+    assert sv.evaluate(c) is False
+    assert (sv.state, sv.reason) == (S.HOLD, Reason.STALL)
+    # The stall is one event: if the inputs stay old, the next cycle names them.
+    assert sv.evaluate(c) is False
+    assert sv.reason is Reason.JOINT_STATE_STALE
+
+
 def test_cycle_errors_hold_then_fault(wd: WatchdogConfig) -> None:
     sv = active(wd)
     for _ in range(wd.solver_fail_limit - 1):
