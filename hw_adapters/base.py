@@ -91,6 +91,9 @@ class Adapter(ABC):
     Options: ClassVar[type[Strict]] = NoOptions
     publishes_commands: ClassVar[bool] = False
     reads_joint_state: ClassVar[bool] = False
+    #: Where ``in/wrench`` (the flange F/T sensor the trocar adaptation needs, docs/wire.md)
+    #: comes from with this adapter; "" when it has none: ``robot.trocar.adapt`` is refused.
+    wrench_source: ClassVar[str] = ""
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         self.cfg = cfg
@@ -98,7 +101,8 @@ class Adapter(ABC):
         self.n = cfg.robot.n_joints
         self._qd_max = np.asarray(cfg.robot.qd_max_rad_s, dtype=float) * (1.0 + 1e-9)
         self.options = self.parse_options(cfg)
-        problems = self.limit_problems(cfg, self.options) + self.static_problems(cfg, self.options)
+        problems = (self.limit_problems(cfg, self.options) + self.wrench_problems(cfg)
+                    + self.static_problems(cfg, self.options))
         if problems:
             raise AdapterError(
                 f"adapter {self.name}: options do not fit the robot\n"
@@ -143,6 +147,16 @@ class Adapter(ABC):
         return []
 
     @classmethod
+    def wrench_problems(cls, cfg: LapctlConfig) -> list[tuple[str, str]]:
+        """``robot.trocar.adapt`` needs a wrench source (:attr:`wrench_source`)."""
+        tr = cfg.robot.trocar
+        if tr is None or tr.adapt is None or cls.wrench_source:
+            return []
+        return [("robot.trocar.adapt", f"adapter {cls.name} has no wrench source (no flange "
+                 "F/T reading on in/wrench): the trocar adaptation would never adapt; remove "
+                 "[robot.trocar.adapt] or use an adapter that provides one (zenoh, sim)")]
+
+    @classmethod
     def limit_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
         """``robot.qd_max_rad_s`` / ``qdd_max_rad_s2`` against :meth:`hardware_limits`."""
         hw = cls.hardware_limits(cfg, options)
@@ -164,8 +178,10 @@ class Adapter(ABC):
         try:
             options = cls.Options.model_validate(raw)
         except ValidationError as e:
-            return [(f"adapter.options.{p}", m) for p, m in validation_problems(e)]
-        return cls.limit_problems(cfg, options) + cls.static_problems(cfg, options)
+            return ([(f"adapter.options.{p}", m) for p, m in validation_problems(e)]
+                    + cls.wrench_problems(cfg))
+        return (cls.limit_problems(cfg, options) + cls.wrench_problems(cfg)
+                + cls.static_problems(cfg, options))
 
     # ------------------------------------------------------------------ lifecycle
 

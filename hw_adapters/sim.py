@@ -36,6 +36,7 @@ from lapctl.wire.encode import (
     encode_joint_state,
     encode_keypoints,
     encode_target,
+    encode_wrench,
 )
 from lapctl.wire.keys import keys, root_for
 from lapctl.wire.limits import WireLimits
@@ -108,10 +109,15 @@ class SimRunner:
                                                  congestion_control=dp)
         self._pub_inst = session.declare_publisher(self.keys.instruments, congestion_control=dp)
         self._pub_tgt = session.declare_publisher(self.keys.target)
+        # The flange F/T sensor's reading of the body wall (robot.trocar.adapt reads it).
+        self._pub_ft = session.declare_publisher(self.keys.wrench, priority=hi,
+                                                 congestion_control=dp)
         self._token = session.liveliness().declare_token(self.keys.alive("sim"))
         self._cmd_sub: Any = None
         self._seq_js, self._seq_kp = Sequencer(), Sequencer()
         self._seq_inst, self._seq_tgt = Sequencer(), Sequencer()
+        self._seq_ft = Sequencer()
+        self.wrenches_published = 0
         self._zero = np.zeros(self.n)
         # (qd, valid_until_ns) replaced as one tuple: atomic under the GIL, no lock needed.
         self._cmd: tuple[Array, int] = (self._zero, 0)
@@ -136,6 +142,7 @@ class SimRunner:
         self._was_commanded = False
         self.frames_published = 0
         self.max_qd_rad_s = 0.0
+        self.rcm_error_max_m = 0.0  # the simulated port's displacement by the true shaft
         self.last_qd_rad_s = np.zeros(self.n)
         self.last_q_rad = np.zeros(self.n)
         # The newest in/joint_state message and its number (one tuple: atomic under the GIL),
@@ -240,6 +247,10 @@ class SimRunner:
         js = encode_joint_state(obs.q_rad, obs.qd_rad_s, seq=self._seq_js(), stamp_ns=now_ns)
         self.latest_js = (self.latest_js[0] + 1, js)
         self._pub_js.put(js)
+        if obs.wall_force_in_flange_n is not None:
+            self._pub_ft.put(encode_wrench(obs.wall_force_in_flange_n, seq=self._seq_ft(),
+                                           stamp_ns=now_ns))
+            self.wrenches_published += 1
         fr = obs.keypoints
         if fr is not None:
             wall_frame = KeypointFrame(self._wall0_ns + fr.frame_stamp_ns, fr.points)
@@ -260,6 +271,7 @@ class SimRunner:
         self.steps += 1
         m = float(np.max(np.abs(obs.qd_rad_s)))
         self.max_qd_rad_s = max(self.max_qd_rad_s, m)
+        self.rcm_error_max_m = max(self.rcm_error_max_m, obs.rcm_error_m)
         s = obs.true_s_px
         if s is None:
             inside, ratio = False, 2.0
@@ -287,7 +299,9 @@ class SimRunner:
             "commands_rejected": self.commands_rejected,
             "expired": self.expired,
             "frames_published": self.frames_published,
+            "wrenches_published": self.wrenches_published,
             "max_qd_rad_s": self.max_qd_rad_s,
+            "rcm_error_max_mm": round(1e3 * self.rcm_error_max_m, 3),
             "scenario": self.scenario.name,
             "error": self.error,
         }
@@ -296,7 +310,7 @@ class SimRunner:
         """Stop and undeclare (the session belongs to the caller)."""
         self.stop()
         ents = [self._cmd_sub, self._pub_js, self._pub_kp, self._pub_inst, self._pub_tgt,
-                self._token]
+                self._pub_ft, self._token]
         for ent in ents:
             if ent is not None:
                 try:
@@ -313,20 +327,31 @@ class SimAdapter(Adapter):
     name = "sim"
     Options = SimOptions
     reads_joint_state = True
+    wrench_source = "the simulated flange F/T sensor (the plant's body wall), on in/wrench"
 
     @classmethod
     def static_problems(cls, cfg: LapctlConfig, options: Strict) -> list[tuple[str, str]]:
-        """The scenario must exist and load (``lapctl run`` would fail at configure)."""
+        """The scenario must exist and load (``lapctl run`` would fail at configure); with
+        ``robot.trocar.adapt`` its plant must have a body wall for the F/T sensor to read."""
         o: SimOptions = options  # type: ignore[assignment]
         name = o.scenario or cfg.sim.scenario
         where = "adapter.options.scenario" if o.scenario else "sim.scenario"
         from lapctl.sim import load_scenario
+        from lapctl.sim.plant import effective_disturbances
 
         try:
-            load_scenario(name)
+            scn = load_scenario(name)
         except Exception as e:
             return [(where, f"{type(e).__name__}: {e}" if not isinstance(e, LapctlError)
                      else str(e))]
+        tr = cfg.robot.trocar
+        if tr is not None and tr.adapt is not None:
+            wall = effective_disturbances(scn.disturbances, o.nominal).body_wall
+            if not (wall.enabled and wall.stiffness_n_per_m * wall.compliance_rad_per_nm > 0):
+                why = ("adapter.options.nominal switches every disturbance off"
+                       if o.nominal else f"scenario {scn.name} has no body wall")
+                return [("robot.trocar.adapt", f"{why}: the simulated F/T sensor reads "
+                         "nothing, the trocar adaptation would never adapt")]
         return []
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:

@@ -1,7 +1,8 @@
 """Generic Zenoh adapter: hands each command to any robot-side driver over ``out/joint_velocity``.
 
 The driver subscribes to ``lapctl/<robot>/out/joint_velocity`` (schema v1: ``qd``,
-``valid_until_ns``), publishes ``in/joint_state`` and halts by itself when ``valid_until_ns``
+``valid_until_ns``), publishes ``in/joint_state`` (and ``in/wrench`` from a flange F/T sensor
+when the trocar adapts, ``robot.trocar.adapt``) and halts by itself when ``valid_until_ns``
 passes without a newer command. The adapter subscribes to ``in/joint_state`` itself and hands the
 newest message to the tick each cycle (:meth:`read`; a ring of one: the newest state counts). ``stop()`` sends a zero command that is already expired.
 With ``require_robot_alive``, the adapter is unhealthy (the supervisor faults) while the
@@ -45,6 +46,7 @@ class ZenohAdapter(Adapter):
     #: Joint-state messages :meth:`read` returns per tick at most (its ring's size).
     read_ring = 64
     reads_joint_state = True
+    wrench_source = "the robot bridge's in/wrench (the daemon subscribes)"
 
     @classmethod
     def hardware_limits(cls, cfg: LapctlConfig, options: Strict) -> HardwareLimits:

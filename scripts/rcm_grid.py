@@ -98,7 +98,8 @@ def main() -> None:
     if args.adapt:
         k, tau, off, rate, em = (float(v) for v in args.adapt.split(","))
         sets["adapt"] = {"wall_stiffness_n_per_m": k, "time_constant_s": tau,
-                         "max_offset_m": off, "max_rate_m_s": rate, "max_model_error_m": em}
+                         "max_offset_m": off, "max_rate_m_s": rate, "max_model_error_m": em,
+                         "wrench_timeout_s": 0.05}
     scn_sets: dict[str, Any] = {"controller_point": args.point,
                                 "force_sensor_std_n": args.force_std}
     todo = [(a, p, s, st, seed, sets, scn_sets) for a, p in arms for s in scns

@@ -61,6 +61,19 @@ class ToumaiAdapter(Adapter):
     # listens on bridge/cmd only, with the enable's session and nonce.
     publishes_commands = False
     reads_joint_state = True
+    # No wrench: the Toumai camera arm pivots about its mechanical RCM (wrench_problems).
+    wrench_source = ""
+
+    @classmethod
+    def wrench_problems(cls, cfg: LapctlConfig) -> list[tuple[str, str]]:
+        """``robot.trocar.adapt`` is refused: nothing to adapt on a mechanical RCM."""
+        tr = cfg.robot.trocar
+        if tr is None or tr.adapt is None:
+            return []
+        return [("robot.trocar.adapt", "the Toumai camera arm has a mechanical remote centre "
+                 "of motion: its joints pivot about the port by construction, so there is no "
+                 "trocar point to adapt, and its bridge carries no F/T reading; remove "
+                 "[robot.trocar.adapt] (robot.rcm = \"mechanical\" describes this arm)")]
 
     def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
         super().__init__(cfg, session)

@@ -49,7 +49,8 @@ class TrocarAdaptConfig(Strict):
     """Online trocar adaptation from the wall force on the shaft (lapctl/kinematics/trocar_adapt.py).
 
     Needs a force/torque sensor between the flange and the scope (gravity-compensated, in the
-    flange frame). No defaults: the gain and the limits are the integrator's safety.
+    flange frame), read on ``in/wrench`` (docs/wire.md; the adapter names where it comes from).
+    No defaults: the gain and the limits are the integrator's safety.
     """
 
     # Assumed lateral stiffness of the abdominal wall at the port [N/m] (scales the gain only).
@@ -62,6 +63,9 @@ class TrocarAdaptConfig(Strict):
     # Anti-windup: the adapted point stays this close to the model's shaft line [m] (below
     # hold_error_m, so the adaptation alone never holds the arm).
     max_model_error_m: PositiveFloat
+    # A wrench older than this [s] is stale: the adaptation holds the point (the arm keeps
+    # pivoting about the last adapted one) until a fresh one arrives; also refused on arrival.
+    wrench_timeout_s: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
 
 
 class TrocarConfig(Strict):
@@ -165,6 +169,9 @@ class RobotConfig(Strict):
             raise ValueError('rcm = "software" needs a [robot.trocar] table')
         if self.rcm == "none" and self.trocar is not None:
             raise ValueError('[robot.trocar] given but rcm = "none": say "software" or "mechanical"')
+        if self.rcm == "mechanical" and self.trocar is not None and self.trocar.adapt is not None:
+            raise ValueError('robot.trocar.adapt given but rcm = "mechanical": a mechanical RCM '
+                             'pivots about the port by construction, there is nothing to adapt')
         for j, (lo, hi, q0) in enumerate(
             zip(self.q_min_rad, self.q_max_rad, self.q_home_rad, strict=True)
         ):

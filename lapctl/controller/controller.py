@@ -281,11 +281,18 @@ class Controller:
 
     # ------------------------------------------------------------------ inputs
 
-    def on_wall_force(self, f_in_flange_n: Array) -> None:
+    def on_wall_force(self, f_in_flange_n: Array | None, why: str = "") -> None:
         """The wall's force on the shaft from the flange F/T sensor [N] (3,), for the trocar
-        adapter (ignored without ``robot.trocar.adapt``); used by the next :meth:`step`."""
-        if self.trocar_adapter is not None:
-            self.trocar_adapter.on_force(f_in_flange_n)
+        adapter (ignored without ``robot.trocar.adapt``); used by the next :meth:`step`.
+        None: no fresh force this cycle, ``why`` says why (the tick: the wrench is stale or
+        never came); the adapted point is then held."""
+        ad = self.trocar_adapter
+        if ad is None:
+            return
+        if f_in_flange_n is None:
+            ad.no_force(why or "no wrench")
+        else:
+            ad.on_force(f_in_flange_n)
 
     def on_target(self, target: Target) -> None:
         """The current surgical target; an image-only target is latched in ``base`` at once."""
@@ -416,7 +423,8 @@ class Controller:
             ad = self.trocar_adapter
             if ad is not None:
                 if not np.any(self._u_applied):
-                    ad.hold()  # the arm at rest (or held) does not follow the point
+                    if ad.has_force:  # (a stale wrench keeps its own reason)
+                        ad.hold()  # the arm at rest (or held) does not follow the point
                 else:
                     p_old = ad.p_hat
                     p_new = ad.step(T, T[:3, :3] @ self.rcm.axis_in_camera, self._loop_dt_s)

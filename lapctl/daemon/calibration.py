@@ -113,6 +113,9 @@ class ExcitationController:
     ) -> None:
         self.ctrl.on_instruments(tips, stamp_ns)
 
+    def on_wall_force(self, f_in_flange_n: Array | None, why: str = "") -> None:
+        self.ctrl.on_wall_force(f_in_flange_n, why)
+
     def step(self, q: Array, now_ns: int, qd_meas: Array | None = None) -> CycleOutput:
         """The real controller's estimate and status, the excitation as the command."""
         self.counters["cycles"] += 1

@@ -35,10 +35,10 @@ from lapctl.safety import SafetyFilter, Supervisor, SupervisorState, Transition
 from lapctl.safety.estop_input import ESTOP_RING, EstopInput
 from lapctl.security.audit import AuditLog, Caller
 from lapctl.security.ctlguard import CtlGate, GuardLimits
-from lapctl.spine import CHANNELS, KEYPOINT_RING, Tick, TickResult
+from lapctl.spine import KEYPOINT_RING, Tick, TickResult
 from lapctl.spine.clock import FixedRateClock
 from lapctl.spine.clock import Tick as ClockTick
-from lapctl.spine.inputs import INPUT_BUDGET_NS, INPUT_RING
+from lapctl.spine.inputs import INPUT_BUDGET_NS, INPUT_RING, channels
 from lapctl.spine.mailbox import Mailbox
 from lapctl.spine.ports import ControllerPort, RecorderPort
 from lapctl.spine.ratelog import RateLimitedLog
@@ -240,8 +240,8 @@ class Daemon:
         k = self.keys
         key_of = {"in/keypoints": k.keypoints, "in/joint_state": k.joint_state,
                   "in/instruments": k.instruments, "in/target": k.target,
-                  "in/deadman": k.deadman}
-        for ch in CHANNELS:
+                  "in/deadman": k.deadman, "in/wrench": k.wrench}
+        for ch in channels(self.cfg):
             if ch == "in/joint_state" and getattr(self.adapter, "reads_joint_state", False):
                 continue  # the adapter reads the robot's state itself
             self._subs[ch] = s.declare_subscriber(key_of[ch], ring(INPUT_RING))

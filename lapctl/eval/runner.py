@@ -32,6 +32,7 @@ from lapctl.wire.encode import (
     encode_joint_state,
     encode_keypoints,
     encode_target,
+    encode_wrench,
 )
 from lapctl.wire.messages import CycleStatus, KeypointFrame
 
@@ -149,6 +150,9 @@ class BaselineController:
                        stamp_ns: int | None = None) -> None:
         self.inner.on_instruments(tips, stamp_ns)
 
+    def on_wall_force(self, f_in_flange_n: Array | None, why: str = "") -> None:
+        self.inner.on_wall_force(f_in_flange_n, why)
+
     def step(self, q: Array, now_ns: int, qd_meas: Array | None = None) -> CycleOutput:
         out = self.inner.step(q, now_ns, qd_meas)
         return CycleOutput(qd=np.zeros(self.inner.n), status=CycleStatus.INACTIVE,
@@ -186,12 +190,12 @@ class LockstepRobot(InProcessArm):
 class LockstepInputs:
     """The plant's observation as the wire messages a robot driver and vision node send
     (``in/joint_state`` every cycle, ``in/keypoints`` per delivered frame, ``in/target`` on
-    change; ``in/instruments`` from the instrument arms' kinematics when the scenario has them,
+    change, ``in/wrench`` every cycle when the plant has a body wall; ``in/instruments`` from the instrument arms' kinematics when the scenario has them,
     :meth:`instruments`), offered to the tick as the daemon's subscribers do."""
 
     def __init__(self, tick: Tick) -> None:
         self.tick = tick
-        self._seq = {ch: 0 for ch in ("js", "kp", "inst", "tgt")}
+        self._seq = {ch: 0 for ch in ("js", "kp", "inst", "tgt", "ft")}
         self._last_target: tuple[str, str] | None = None
 
     def _next(self, ch: str) -> int:
@@ -211,6 +215,9 @@ class LockstepInputs:
             t.offer("in/target", encode_target(tgt, seq=self._next("tgt"), stamp_ns=now_ns),
                     now_ns)
             self._last_target = (tgt.id, tgt.phase)
+        if obs.wall_force_in_flange_n is not None:  # the flange F/T sensor (in/wrench)
+            t.offer("in/wrench", encode_wrench(obs.wall_force_in_flange_n, seq=self._next("ft"),
+                                               stamp_ns=now_ns), now_ns)
 
     def instruments(self, tips: dict[str, tuple[float, float, float]], now_ns: int) -> None:
         """Offer the instrument arms' tip positions in ``base`` [m] at ``now_ns``."""
@@ -301,8 +308,6 @@ def run_closed_loop(
         feed.feed(obs, now_ns)
         if kin_every and k % kin_every == 0:
             feed.instruments(plant.kinematic_tips(obs.t_s), now_ns)
-        if obs.wall_force_in_flange_n is not None and inner.trocar_adapter is not None:
-            inner.on_wall_force(np.asarray(obs.wall_force_in_flange_n))  # the flange F/T sensor
         if k == 0:
             tick.request("enable", None, now_ns)
         res = tick.run(now_ns, index=k)

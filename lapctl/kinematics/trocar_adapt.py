@@ -19,6 +19,10 @@ moves at most ``max_rate_m_s``. Anti-windup: the adapted point stays within
 hold, a saturated joint) the integrator stops instead of running the point away, and the
 adaptation alone never takes the model error to the hold limit. ``k_hat`` only scales the gain:
 a wall twice as stiff as assumed halves ``tau``.
+
+What the adapter did last is in ``state`` (``adapting`` or ``held``) and ``why`` (why it held:
+the arm at rest, the wrench stale or never received, the anti-windup bound), for the daemon's
+status.
 """
 
 from __future__ import annotations
@@ -58,6 +62,9 @@ class TrocarAdapter:
         self.clamped = 0
         self.windup_stops = 0
         self.holds = 0
+        self.stale = 0  # cycles held because the wrench was stale or never received
+        self.state = "held"
+        self.why = "no wrench yet"
 
     def reset(self) -> None:
         """Back to the configured point; the last force forgotten."""
@@ -71,11 +78,37 @@ class TrocarAdapter:
             raise ValueError(f"wall force must be 3 finite numbers, got {f!r}")
         self._force = f
 
-    def hold(self) -> None:
+    @property
+    def has_force(self) -> bool:
+        """True when a force waits for the next :meth:`step`."""
+        return self._force is not None
+
+    def hold(self, why: str = "arm at rest") -> None:
         """A cycle the arm cannot follow (at rest, held): the force is dropped, ``p_hat`` kept
         (integrating zero-mean sensor noise without the arm's feedback is a random walk)."""
         self._force = None
         self.holds += 1
+        self._held(why)
+
+    def no_force(self, why: str) -> None:
+        """No fresh force this cycle (``why``: the wrench is stale or never came): ``p_hat``
+        kept, the arm pivots about the last adapted point."""
+        self._force = None
+        self.stale += 1
+        self._held(why)
+
+    def _held(self, why: str) -> None:
+        self.state = "held"
+        self.why = why
+
+    def snapshot(self) -> dict[str, object]:
+        """The ``trocar`` part of the daemon's status: point [m], offset [mm], state, counters."""
+        return {
+            "p_in_base_m": [float(v) for v in self.p_hat], "offset_mm": round(1e3 * self.offset_m(), 3),
+            "state": self.state, "why": self.why, "updates": self.updates,
+            "held_stale": self.stale, "held_at_rest": self.holds, "windup_stops": self.windup_stops,
+            "clamped": self.clamped,
+        }
 
     def offset_m(self) -> float:
         """``|p_hat - p_config|`` [m]."""
@@ -112,6 +145,8 @@ class TrocarAdapter:
             e_old = w_old - (z @ w_old) * z
             if ne >= float(np.sqrt(e_old @ e_old)):
                 self.windup_stops += 1
+                self._held(f"anti-windup: {1e3 * self.max_model_error:.2f} mm off the "
+                           "model's shaft, the arm does not follow")
                 return self.p_hat  # moving further off the shaft the arm does not follow
         d = p - self.p_config
         nd = float(np.sqrt(d @ d))
@@ -120,6 +155,7 @@ class TrocarAdapter:
             self.clamped += 1
         self.p_hat = p
         self.updates += 1
+        self.state, self.why = "adapting", ""
         return p
 
 

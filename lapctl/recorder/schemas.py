@@ -72,6 +72,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
         {**_WIRE, "id": _STR, "p": _NUMS, "u": _NUM, "v": _NUM, "phase": _STR},
     ),
     "in/deadman": _obj("lapctl.in.deadman", {**_WIRE, "held": {"type": "boolean"}}),
+    "in/wrench": _obj("lapctl.in.wrench", {**_WIRE, "force": _NUMS, "torque": _NUMS}),
     CH_COMMAND: _obj(
         "lapctl.out.joint_velocity",
         {**_WIRE, "cycle": _INT, "qd": _NUMS, "valid_until_ns": _INT},

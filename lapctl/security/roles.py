@@ -55,7 +55,8 @@ def _g(action: Action, *keys: str) -> tuple[Grant, ...]:
     return tuple(Grant(action, k) for k in keys)
 
 
-_IN = ("in/keypoints", "in/joint_state", "in/instruments", "in/target", "in/deadman")
+_IN = ("in/keypoints", "in/joint_state", "in/instruments", "in/target", "in/deadman",
+       "in/wrench")
 _OUT = ("out/joint_velocity", "out/status", "out/telemetry")
 # The Toumai bridge contract (docs/toumai-bridge.md): state up, commands and e-stop down,
 # the enable handshake as a queryable served by the bridge.
@@ -64,9 +65,10 @@ _BRIDGE_DOWN = ("bridge/cmd", "bridge/estop")
 ROLES: dict[str, tuple[Grant, ...]] = {
     # The vision node (instrument keypoints in the image).
     "vision": (*_g("publish", "in/keypoints"), *_g("liveliness", "alive/vision")),
-    # The robot-side bridge: joint state and tip positions in, velocity commands out.
+    # The robot-side bridge: joint state, tip positions and the flange F/T sensor's wrench in,
+    # velocity commands out.
     "robot": (
-        *_g("publish", "in/joint_state", "in/instruments"),
+        *_g("publish", "in/joint_state", "in/instruments", "in/wrench"),
         *_g("subscribe", "out/joint_velocity"),
         *_g("liveliness", "alive/robot"),
         # A Toumai bridge (hw_adapters/toumai) speaks its own keys.
@@ -87,7 +89,8 @@ ROLES: dict[str, tuple[Grant, ...]] = {
     # The simulator (hw_adapters/sim.py) stands in for the robot, the vision node and the
     # scripted targets of its scenario.
     "sim": (
-        *_g("publish", "in/keypoints", "in/joint_state", "in/instruments", "in/target"),
+        *_g("publish", "in/keypoints", "in/joint_state", "in/instruments", "in/target",
+            "in/wrench"),
         *_g("subscribe", "out/joint_velocity"),
         *_g("liveliness", "alive/sim"),
     ),

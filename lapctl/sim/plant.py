@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
 from lapctl.estimation.virtual_point import virtual_point
+from lapctl.exceptions import ConfigError
 from lapctl.kinematics.pivot import PivotEstimate, calibrate_trocar, simulate_pivots
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.transforms import invert_transform
@@ -205,6 +206,7 @@ class SimPlant:
             t.id: self._scene_to_base(np.asarray(t.p_m, dtype=float), t.frame)
             for t in scenario.targets
         }
+        self._check_base_paths(cfg, scenario)
         tracked_path = self._paths[scenario.tracked.tip_id]
         if isinstance(tracked_path, ScriptedPath):
             self._schedule = tracked_path.target_schedule(scenario.initial_target)
@@ -255,6 +257,36 @@ class SimPlant:
     def T_camera_in_base(self) -> Array:
         """True camera pose now, 4x4."""
         return self.true_model.camera_pose(self._q_link)
+
+    def _check_base_paths(self, cfg: LapctlConfig, scenario: Scenario) -> None:
+        """A tip path given in ``base`` is written for one arm's base frame: it must start in
+        front of THIS arm's camera and inside its image at the start pose (the nominal model's
+        view), else the scenario does not fit the arm (:class:`ConfigError`, with the TOML
+        path). ``camera_home`` paths fit every arm by construction."""
+        T = self.nominal_model.camera_pose(np.asarray(cfg.robot.q_home_rad, dtype=float))
+        R, o = T[:3, :3], T[:3, 3]
+        cam = self.nominal_model.camera
+        w, h = cfg.camera.width_px, cfg.camera.height_px
+        problems: list[tuple[str, str]] = []
+        for i, inst in enumerate(scenario.instruments):
+            if self._path_frame[inst.id] != "base":
+                continue
+            pc = R.T @ (self._paths[inst.id].position(0.0) - o)
+            if pc[2] > 1e-6:
+                u, v = cam.project(pc)
+                if 0.0 <= u <= w and 0.0 <= v <= h:
+                    continue
+                where = f"at ({u:.0f}, {v:.0f}) px, outside the {w} x {h} image"
+            else:
+                where = f"{-pc[2]:.3f} m behind the camera"
+            problems.append((
+                f"instruments[{i}].frame",
+                f"{inst.id}'s path is in frame \"base\" and starts {where} of robot "
+                f"{cfg.robot.name} at its start pose: base-frame paths fit the arm they were "
+                "written for only; give them in frame \"camera_home\" or use that arm"))
+        if problems:
+            raise ConfigError(f"scenario {scenario.name} does not fit robot {cfg.robot.name}",
+                              problems)
 
     def tip_in_base(self, tool: str, t_s: float) -> Array:
         """True base-frame position of a tool tip at ``t_s`` [m]."""

@@ -25,9 +25,10 @@ from lapctl.wire.decode import (
     parse_joint_state,
     parse_keypoints,
     parse_target,
+    parse_wrench,
 )
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import Deadman, Envelope, InstrumentTips, JointState
+from lapctl.wire.messages import Deadman, Envelope, InstrumentTips, JointState, Wrench
 
 KEYPOINT_RING = 8
 #: Receive ring of every input key [messages] and what a tick drains of it at most (issue 11):
@@ -37,8 +38,21 @@ INPUT_RING = 64
 INPUT_BUDGET_NS = 3_000_000
 _log = logging.getLogger("lapctl.spine")
 
-#: Input channels, in the order a tick drains them.
-CHANNELS = ("in/keypoints", "in/joint_state", "in/instruments", "in/target", "in/deadman")
+#: Input channels, in the order a tick drains them. ``in/wrench`` (the flange F/T sensor) is
+#: read only with ``robot.trocar.adapt`` (:func:`channels`).
+CHANNELS = ("in/keypoints", "in/joint_state", "in/instruments", "in/target", "in/deadman",
+            "in/wrench")
+
+
+def channels(cfg: LapctlConfig) -> tuple[str, ...]:
+    """The input channels ``cfg`` reads (``in/wrench`` only with ``robot.trocar.adapt``)."""
+    return CHANNELS if wrench_timeout_s(cfg) is not None else CHANNELS[:-1]
+
+
+def wrench_timeout_s(cfg: LapctlConfig) -> float | None:
+    """``robot.trocar.adapt.wrench_timeout_s``; None without the adaptation."""
+    tr = cfg.robot.trocar
+    return None if tr is None or tr.adapt is None else tr.adapt.wrench_timeout_s
 
 Record = Callable[[str, int, Any], None]
 
@@ -54,7 +68,8 @@ class Input:
 
 
 class Inputs:
-    """The five input mailboxes of ``cfg`` feeding ``controller``.
+    """The input mailboxes of ``cfg`` feeding ``controller`` (``in/wrench`` is read by the tick
+    each cycle, :meth:`lapctl.spine.tick.Tick.run`).
 
     ``record(channel, now_ns, raw)`` is called with every decodable message (accepted or not),
     as the flight recorder keeps them.
@@ -80,6 +95,11 @@ class Inputs:
                                             tol)
         self.deadman: Mailbox[Deadman] = Mailbox(
             "deadman", parse_deadman, lim, wd.deadman_timeout_s, tol)
+        # The flange F/T sensor: refused on arrival when older than the adaptation's timeout
+        # (without the adaptation nobody subscribes; the mailbox then never sees a message).
+        self.wrench: Mailbox[Wrench] = Mailbox(
+            "wrench", parse_wrench, lim, wrench_timeout_s(cfg) or wd.keypoint_timeout_s, tol)
+        self.channels = channels(cfg)
         self.controller = controller
         self.record = record
         self.ratelog = RateLimitedLog(_log, 1.0)
@@ -94,6 +114,7 @@ class Inputs:
             "in/target": Input("in/target", self.target, INPUT_RING,
                                lambda env, now: ctl.on_target(env.body)),
             "in/deadman": Input("in/deadman", self.deadman, INPUT_RING, None),
+            "in/wrench": Input("in/wrench", self.wrench, INPUT_RING, None),
         }
 
     def offer(self, channel: str, payload: bytes | bytearray | memoryview,
@@ -119,7 +140,8 @@ class Inputs:
 
     def snapshots(self) -> dict[str, dict[str, Any]]:
         """Every mailbox's counters (``received``, ``accepted``, ``rejected`` by reason, ...)."""
-        return {ch: inp.mailbox.snapshot() for ch, inp in self.table.items()}
+        return {ch: self.table[ch].mailbox.snapshot() for ch in self.channels}
 
 
-__all__ = ["CHANNELS", "INPUT_BUDGET_NS", "INPUT_RING", "KEYPOINT_RING", "Input", "Inputs"]
+__all__ = ["CHANNELS", "INPUT_BUDGET_NS", "INPUT_RING", "KEYPOINT_RING", "Input", "Inputs",
+           "channels", "wrench_timeout_s"]

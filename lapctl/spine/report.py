@@ -200,7 +200,9 @@ def status_body(
         c["controller"] = dict(ctrl_counters)
     r = tick.cfg.fov.radius_px
     quiet = sv.state is SupervisorState.ACTIVE or sv.state is SupervisorState.IDLE
-    return {
+    ages = {"joint_state": _ms(inputs.joint_state.age_s(now_ns)),
+            "keypoints": _ms(inputs.keypoints.age_s(now_ns))}
+    body: dict[str, Any] = {
         "state": sv.state.value,
         "reason": "" if quiet else sv.reason.value,
         "detail": sv.detail,
@@ -216,11 +218,25 @@ def status_body(
         "controller_error": "" if out is None else out.error,
         "adapter": dict(adapter_state),
         "alive": list(alive),
-        "ages_ms": {"joint_state": _ms(inputs.joint_state.age_s(now_ns)),
-                    "keypoints": _ms(inputs.keypoints.age_s(now_ns))},
+        "ages_ms": ages,
         "uptime_s": round(uptime_s, 3),
         "last_error": tick.last_error,
     }
+    trocar = trocar_snapshot(tick)
+    if trocar is not None:
+        ages["wrench"] = _ms(inputs.wrench.age_s(now_ns))
+        body["trocar"] = trocar
+    return body
+
+
+def trocar_snapshot(tick: Tick) -> dict[str, Any] | None:
+    """The trocar adaptation (``robot.trocar.adapt``): its point, whether it adapts or holds and
+    why (the wrench stale or never received, the arm at rest, the anti-windup bound), counters;
+    None without the adaptation."""
+    ctrl = tick.controller
+    ad = getattr(getattr(ctrl, "inner", ctrl), "trocar_adapter", None)
+    snap = getattr(ad, "snapshot", None)
+    return None if snap is None else dict(snap())
 
 
 def run_summary(
@@ -265,6 +281,7 @@ def run_summary(
         "adapter": dict(adapter_summary),
         "inputs": tick.inputs.snapshots(),
         "filter": dict(tick.filter.counters),
+        **({"trocar": t} if (t := trocar_snapshot(tick)) is not None else {}),
     }
 
 
@@ -288,11 +305,15 @@ def status_line(status: Mapping[str, Any]) -> str:
     p50 = float(cyc.get("p50", 0.0)) / 1e3
     p99 = float(cyc.get("p99", 0.0)) / 1e3
     cnt = status.get("counters", {}) or {}
-    return (
+    line = (
         f"{head:<24} {status.get('strategy', '?')!s:<20} {fov:<22} "
         f"cycle {p50:.2f}/{p99:.2f} ms  overruns {cnt.get('overruns', 0)}  "
         f"faults {cnt.get('faults', 0)}"
     )
+    why = _get(status, "trocar", "why", default="")
+    if why and str(why).startswith("wrench"):
+        line += f"  trocar held ({why})"
+    return line
 
 
 def summary_text(summary: Mapping[str, Any]) -> str:

@@ -47,7 +47,7 @@ from lapctl.safety import (
     SupervisorState,
     Transition,
 )
-from lapctl.spine.inputs import Inputs
+from lapctl.spine.inputs import Inputs, wrench_timeout_s
 from lapctl.spine.ports import AdapterPort, Clock, ControllerPort, RecorderPort
 from lapctl.spine.ratelog import RateLimitedLog
 from lapctl.spine.records import command_message, cycle_message, state_message
@@ -191,6 +191,9 @@ class Tick:
         self._stop_reads: list[int] = []  # this tick's reads of it (recorded for a replay)
         self._stops_seen = self._stops()  # the robot's stop count at that write
         self._js_timeout_s = wd.joint_state_timeout_s
+        # robot.trocar.adapt: the newest wrench goes to the controller every tick while fresh.
+        self._wrench_timeout_s = wrench_timeout_s(cfg)
+        self._wrench_fresh: bool | None = None  # at the last tick (None: not yet judged)
         self._kp_timeout_s = wd.keypoint_timeout_s
         self._index = 0
         self.last: TickResult | None = None
@@ -299,7 +302,9 @@ class Tick:
         if stalled:
             sv.note_stall()
 
-        # 1. controller
+        # 1. controller (the wall force first: the trocar adaptation uses it in this step)
+        if self._wrench_timeout_s is not None:
+            self._offer_wrench(now_ns)
         js = self.inputs.joint_state.latest
         q = None if js is None else js.q_rad
         out: CycleOutput | None = None
@@ -402,6 +407,32 @@ class Tick:
         if self.recorder is not None:
             self._record_tick(res, active)
         return res
+
+    def _offer_wrench(self, now_ns: int) -> None:
+        """The trocar adaptation's force: the newest wrench while it is fresh (reused each tick
+        until a newer one comes; a sensor slower than the loop integrates at the loop's rate),
+        else None and why. A stale wrench does not stop the arm: the adapted point is held and
+        the RCM rows keep the shaft on it (the RCM hold and fault limits still apply)."""
+        mb = self.inputs.wrench
+        timeout = self._wrench_timeout_s
+        assert timeout is not None
+        age = mb.age_s(now_ns)
+        fresh = mb.latest is not None and age <= timeout
+        if fresh:
+            assert mb.latest is not None
+            self.controller.on_wall_force(np.asarray(mb.latest.force_n, dtype=float))
+            why = ""
+        else:
+            why = ("wrench never received" if mb.latest is None else
+                   f"wrench stale: {age * 1e3:.0f} ms old (limit {timeout * 1e3:.0f} ms)")
+            self.controller.on_wall_force(None, why)
+        if fresh != self._wrench_fresh:
+            if fresh:
+                _log.info("trocar adaptation: wrench fresh, adapting")
+            elif self._wrench_fresh is not None:
+                _log.warning("trocar adaptation held: %s; the arm pivots about the last "
+                             "adapted point", why)
+            self._wrench_fresh = fresh
 
     def _failed(self, now_ns: int, idx: int, late: bool, stalled: bool,
                 e: Exception) -> TickResult:

@@ -147,6 +147,9 @@ def build_qp(p: VpcParams, x: VpcInputs, scale: bool = True) -> QP:
     hi[m_joint : m_joint + n] = x.u_prev + d0
     lo[m_joint + n : m_fixed].reshape(p.Nc - 1, n)[:] = -d
     hi[m_joint + n : m_fixed].reshape(p.Nc - 1, n)[:] = d
+    cons.brake_joint_limits(p, x, st.C, st.ub[:n], lo[:m_joint].reshape(Np, n),
+                            hi[:m_joint].reshape(Np, n), lo[m_joint : m_joint + n],
+                            hi[m_joint : m_joint + n])
     rows = {"joint": slice(0, m_joint), "accel": slice(m_joint, m_fixed)}
     start = m_fixed
     for name, (A_b, lo_b, hi_b) in blocks:

@@ -37,6 +37,61 @@ def acceleration_rows(p: VpcParams, x: VpcInputs) -> Rows:
     return A, lo, hi
 
 
+#: Share of ``qdd_max`` the first input may count on to brake before a joint limit
+#: (:func:`brake_joint_limits`); the rest absorbs the arm's lag behind the command.
+BRAKE_SHARE = 0.5
+
+
+def input_radius(p: VpcParams) -> Array:
+    """``r_u`` (n,): the input box's half-width per joint (EQcc_input; ``qd_max`` without the
+    chance tightening)."""
+    r_u = p.qd_max_rad_s.copy()
+    if p.preset.chance:
+        r_u = np.maximum(r_u - p.kappa_u * p.sigma_u_rad_s, 0.1 * r_u)
+    return r_u
+
+
+def brake_joint_limits(p: VpcParams, x: VpcInputs, C: Array, r_u: Array, lo_q: Array,
+                       hi_q: Array, lo_a: Array, hi_a: Array) -> bool:
+    """Near a joint limit, make the joint rows recursively feasible (in place; True if changed).
+
+    The horizon (``Np dt``, 0.1 s by default) is shorter than a slow joint's stopping time
+    (the dVRK ECM's insertion: 0.06 m/s at 0.06 m/s^2 stops in 1 s, 30 mm): a plan could reach
+    the limit at the horizon's end still moving, and the next cycle's QP had no solution (the
+    ECM faulted on 10 solver failures in a row). Two bound changes, only for joints within
+    ``r_u^2 / (2 BRAKE_SHARE qdd_max)`` of a limit:
+
+    1. ``u_0`` toward a limit at most ``sqrt(2 BRAKE_SHARE qdd_max d)``, ``d`` the distance to
+       it (``lo_a``/``hi_a`` (n,), the bounds of ``u_0``; never emptier than braking at
+       ``qdd_max``);
+    2. where the joint rows (``lo_q``/``hi_q`` (Np, n), joint displacement bounds) cannot be
+       met whatever the inputs (the arm already past the limit with its margin, or too fast),
+       they become what braking as hard as the acceleration rows allow reaches: the plan then
+       brakes at the limit instead of the QP failing.
+
+    ``C`` (Np, Nc) the move-blocking map (``dq_i = dt C[i] U``); ``r_u`` the input box.
+    """
+    a = p.qdd_max_rad_s2
+    d_lo = x.q0 - p.q_min_rad
+    d_hi = p.q_max_rad - x.q0
+    zone = r_u * r_u / (2.0 * BRAKE_SHARE * a)
+    if not (np.any(d_lo < zone) or np.any(d_hi < zone)):
+        return False
+    ab2 = 2.0 * BRAKE_SHARE * a
+    v_hi = np.sqrt(ab2 * np.maximum(d_hi, 0.0))
+    v_lo = -np.sqrt(ab2 * np.maximum(d_lo, 0.0))
+    lo0, hi0 = lo_a.copy(), hi_a.copy()
+    hi_a[:] = np.maximum(np.minimum(hi0, v_hi), lo0)
+    lo_a[:] = np.minimum(np.maximum(lo0, v_lo), hi0)
+    # The extreme reachable inputs: from u_0's bound, +-qdd_max dt a step, within the box.
+    steps = np.arange(C.shape[1], dtype=float)[:, None] * (a * p.dt_s)[None, :]
+    u_max = np.minimum(r_u[None, :], hi_a[None, :] + steps)
+    u_min = np.maximum(-r_u[None, :], lo_a[None, :] - steps)
+    np.minimum(lo_q, p.dt_s * (C @ u_max), out=lo_q)
+    np.maximum(hi_q, p.dt_s * (C @ u_min), out=hi_q)
+    return True
+
+
 def shrunk_radius(p: VpcParams, sigma: Array) -> Array:
     """``rho_i = r - beta sigma_i`` (EQhs), never below ``rho_min_fraction r``; shape (Np + 1,)."""
     return np.maximum(p.r_fov - p.beta * sigma, p.rho_min_fraction * p.r_fov)
@@ -175,9 +230,7 @@ def input_bounds(p: VpcParams) -> tuple[Array, Array]:
     their positive cost keeps them at zero (equal lower and upper bounds would upset
     interior-point solvers).
     """
-    r_u = p.qd_max_rad_s.copy()
-    if p.preset.chance:
-        r_u = np.maximum(r_u - p.kappa_u * p.sigma_u_rad_s, 0.1 * r_u)
+    r_u = input_radius(p)
     ub_u = np.tile(r_u, p.Nc)
     n_slack = p.nx - p.nu  # Np FoV slacks, the tip slacks, then the RCM slack when present
     lb = np.concatenate([-ub_u, np.zeros(n_slack)])

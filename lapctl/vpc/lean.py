@@ -97,6 +97,8 @@ class QpBuilder:
         self._Ptr = np.empty((nu, nu))
         self._w2 = np.empty(2 * Np)
         self._d0 = p.qdd_max_rad_s2 * p.loop_dt_s
+        self._C = st.C
+        self._r_u = cons.input_radius(p)
         self._d = (p.qdd_max_rad_s2 * p.dt_s)[None, :]
         self._zero_mu = np.zeros((Np, 2))
         self._zero_sigma = np.zeros(Np + 1)
@@ -179,6 +181,8 @@ class QpBuilder:
         hi[mj : mj + n] = x.u_prev + d0
         lo[mj + n : mf].reshape(p.Nc - 1, n)[:] = -self._d
         hi[mj + n : mf].reshape(p.Nc - 1, n)[:] = self._d
+        cons.brake_joint_limits(p, x, self._C, self._r_u, lo[:mj].reshape(Np, n),
+                                hi[:mj].reshape(Np, n), lo[mj : mj + n], hi[mj : mj + n])
         Av = self._A_var
         np.copyto(Av, self._tmpl)
         np.copyto(lo[mf:], self._lo_tmpl)

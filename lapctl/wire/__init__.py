@@ -12,6 +12,7 @@ from lapctl.wire.decode import (
     decode_keypoints,
     decode_status,
     decode_target,
+    decode_wrench,
     parse_ctl_reply,
     parse_ctl_request,
     parse_deadman,
@@ -21,6 +22,7 @@ from lapctl.wire.decode import (
     parse_keypoints,
     parse_status,
     parse_target,
+    parse_wrench,
     unpack,
 )
 from lapctl.wire.encode import (
@@ -36,6 +38,7 @@ from lapctl.wire.encode import (
     encode_status,
     encode_target,
     encode_telemetry,
+    encode_wrench,
     pack,
 )
 from lapctl.wire.errors import RejectReason, WireDecodeError
@@ -52,6 +55,7 @@ from lapctl.wire.messages import (
     InstrumentTips,
     JointState,
     JointVelocityCommand,
+    Wrench,
 )
 
 __all__ = [
@@ -72,6 +76,7 @@ __all__ = [
     "Sequencer",
     "WireDecodeError",
     "WireLimits",
+    "Wrench",
     "decode_ctl_reply",
     "decode_ctl_request",
     "decode_deadman",
@@ -82,6 +87,7 @@ __all__ = [
     "decode_keypoints",
     "decode_status",
     "decode_target",
+    "decode_wrench",
     "encode_ctl_reply",
     "encode_ctl_request",
     "encode_deadman",
@@ -93,6 +99,7 @@ __all__ = [
     "encode_status",
     "encode_target",
     "encode_telemetry",
+    "encode_wrench",
     "keys",
     "pack",
     "parse_ctl_reply",
@@ -104,6 +111,7 @@ __all__ = [
     "parse_keypoints",
     "parse_status",
     "parse_target",
+    "parse_wrench",
     "root_for",
     "unpack",
 ]

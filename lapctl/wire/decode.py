@@ -42,6 +42,7 @@ from lapctl.wire.messages import (
     Keypoint,
     KeypointFrame,
     Target,
+    Wrench,
 )
 
 Msg = dict[str, Any]
@@ -293,6 +294,24 @@ def parse_deadman(msg: Msg, limits: WireLimits) -> Envelope[Deadman]:
     return Envelope(seq, stamp, Deadman(held))
 
 
+def _bounded3(x: Any, name: str, abs_max: float, unit: str) -> tuple[float, float, float]:
+    p = _vector(x, name, 3)
+    for i, c in enumerate(p):
+        if abs(c) > abs_max:
+            raise _fail(_R.RANGE, f"'{name}[{i}]' = {c:g} {unit} is beyond {abs_max:g} {unit}")
+    return (p[0], p[1], p[2])
+
+
+def parse_wrench(msg: Msg, limits: WireLimits) -> Envelope[Wrench]:
+    """``in/wrench``: ``force: [fx, fy, fz]`` [N] and optional ``torque: [tx, ty, tz]`` [N m]
+    (nil or absent: none), the F/T sensor between flange and scope, in ``flange``."""
+    force = _bounded3(_get(msg, "force"), "force", limits.force_abs_max_n, "N")
+    raw = msg.get("torque")
+    torque = None if raw is None else _bounded3(raw, "torque", limits.torque_abs_max_nm, "N m")
+    seq, stamp = _envelope(msg)
+    return Envelope(seq, stamp, Wrench(force, torque))
+
+
 def parse_ctl_request(msg: Msg) -> Envelope[CtlRequest]:
     """``ctl`` request: ``cmd`` in :data:`CTL_COMMANDS`; ``strategy`` names a preset."""
     cmd = _text(_get(msg, "cmd"), "cmd")
@@ -381,6 +400,11 @@ def decode_deadman(payload: bytes, limits: WireLimits) -> Envelope[Deadman]:
     return parse_deadman(unpack(payload), limits)
 
 
+def decode_wrench(payload: bytes, limits: WireLimits) -> Envelope[Wrench]:
+    """Decode an ``in/wrench`` payload."""
+    return parse_wrench(unpack(payload), limits)
+
+
 def decode_joint_velocity(payload: bytes, limits: WireLimits) -> Envelope[JointVelocityCommand]:
     """Decode an ``out/joint_velocity`` payload (what a robot-side driver does)."""
     return parse_joint_velocity(unpack(payload), limits)
@@ -414,4 +438,5 @@ INPUT_PARSERS: dict[str, Parser] = {
     "instruments": parse_instruments,
     "target": parse_target,
     "deadman": parse_deadman,
+    "wrench": parse_wrench,
 }

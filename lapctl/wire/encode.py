@@ -91,6 +91,17 @@ def encode_deadman(held: bool, *, seq: int, stamp_ns: int) -> bytes:
     return pack({"held": bool(held)}, seq=seq, stamp_ns=stamp_ns)
 
 
+def encode_wrench(
+    force_n: Sequence[float] | np.ndarray, torque_nm: Sequence[float] | np.ndarray | None = None,
+    *, seq: int, stamp_ns: int,
+) -> bytes:
+    """``in/wrench``: the F/T sensor's force [N] (and torque [N m]) in ``flange``."""
+    body: dict[str, Any] = {"force": _floats(force_n)}
+    if torque_nm is not None:
+        body["torque"] = _floats(torque_nm)
+    return pack(body, seq=seq, stamp_ns=stamp_ns)
+
+
 def encode_joint_velocity(
     qd_rad_s: Sequence[float] | np.ndarray, valid_until_ns: int, *, seq: int, stamp_ns: int
 ) -> bytes:

@@ -28,6 +28,8 @@ class Keys:
     instruments: str
     target: str
     deadman: str
+    # The flange F/T sensor (robot.trocar.adapt): the robot bridge or the simulator.
+    wrench: str
     joint_velocity: str
     status: str
     telemetry: str
@@ -66,6 +68,7 @@ def keys(root: str) -> Keys:
         instruments=f"{root}/in/instruments",
         target=f"{root}/in/target",
         deadman=f"{root}/in/deadman",
+        wrench=f"{root}/in/wrench",
         joint_velocity=f"{root}/out/joint_velocity",
         status=f"{root}/out/status",
         telemetry=f"{root}/out/telemetry",

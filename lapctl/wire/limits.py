@@ -40,6 +40,10 @@ class WireLimits:
     measured_qd_factor: float = 10.0
     image_margin_px: float = 0.0
     position_abs_max_m: float = 5.0
+    # A wrench reading beyond these is garbage, not a push on a scope (a laparoscope's F/T
+    # sensor saturates at 20-300 N, 1-10 N m: ATI Nano43 to Mini40).
+    force_abs_max_n: float = 1000.0
+    torque_abs_max_nm: float = 100.0
 
     @classmethod
     def from_config(cls, cfg: LapctlConfig) -> WireLimits:

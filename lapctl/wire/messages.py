@@ -96,6 +96,16 @@ class Deadman:
 
 
 @dataclass(frozen=True, slots=True)
+class Wrench:
+    """A force/torque sensor's reading between the flange and the scope: the force the body
+    wall (and anything else) exerts on the scope [N] and its torque [N m] (None when the sender
+    gives none), both in the ``flange`` frame, gravity of the scope and sensor bias removed."""
+
+    force_n: tuple[float, float, float]
+    torque_nm: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class JointVelocityCommand:
     """A joint velocity command ``qd_rad_s`` (n,) the robot may execute until ``valid_until_ns``."""
 

@@ -100,7 +100,21 @@ def _site(tmp_path: Path, body: str) -> Path:
     return site
 
 
+#: The wall-force trocar adaptation of configs/robots/ur5e-scope-ft.toml.
+ADAPT = ('[robot.trocar.adapt]\nwall_stiffness_n_per_m = 500.0\ntime_constant_s = 0.1\n'
+         'max_offset_m = 0.02\nmax_rate_m_s = 0.01\nmax_model_error_m = 0.001\n')
+
+
 @pytest.mark.parametrize(("body", "expected"), [
+    # The trocar adaptation needs a wrench source and a freshness limit (issue 15).
+    (ADAPT, "  robot.trocar.adapt.wrench_timeout_s: required key is missing"),
+    ('[adapter]\nname = "toumai"\n' + ADAPT + 'wrench_timeout_s = 0.05\n',
+     "  robot.trocar.adapt: the Toumai camera arm has a mechanical remote centre of motion"),
+    ('[adapter.options]\nnominal = true\n' + ADAPT + 'wrench_timeout_s = 0.05\n',
+     "  robot.trocar.adapt: adapter.options.nominal switches every disturbance off: the "
+     "simulated F/T sensor reads nothing"),
+    ('[robot]\nrcm = "mechanical"\n' + ADAPT + 'wrench_timeout_s = 0.05\n',
+     '  robot: Value error, robot.trocar.adapt given but rcm = "mechanical"'),
     ('[adapter]\nname = "sim"\n[adapter.options]\nscenarioo = "paper-sim"\n',
      "  adapter.options.scenarioo: unknown key (typo?)"),
     ('[adapter]\nname = "nosuch"\n', "  adapter.name: unknown adapter 'nosuch'"),
@@ -125,6 +139,13 @@ def test_check_refuses_what_run_refuses(tmp_path: Path, body: str, expected: str
     assert r.stdout == ""
     assert any(line.startswith(expected) for line in r.stderr.splitlines()), r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_check_passes_the_adaptation_with_a_wrench_source(tmp_path: Path) -> None:
+    for adapter in ("sim", "zenoh"):
+        r = _check(_site(tmp_path, f'[adapter]\nname = "{adapter}"\n' + ADAPT
+                         + 'wrench_timeout_s = 0.05\n'))
+        assert r.returncode == 0, (adapter, r.stderr)
 
 
 def test_run_with_a_bad_scenario_creates_nothing(tmp_path: Path) -> None:

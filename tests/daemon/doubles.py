@@ -30,6 +30,7 @@ class ScriptedController:
         self.frames: list[Any] = []
         self.targets: list[Any] = []
         self.tips: list[Any] = []
+        self.forces: list[tuple[Any, str]] = []
         self.applied: list[np.ndarray] = []
         self.steps: list[np.ndarray] = []
         self.resets = 0
@@ -55,6 +56,9 @@ class ScriptedController:
         self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
     ) -> None:
         self.tips.append(tips)
+
+    def on_wall_force(self, f_in_flange_n: np.ndarray | None, why: str = "") -> None:
+        self.forces.append((None if f_in_flange_n is None else np.array(f_in_flange_n), why))
 
     def step(self, q: np.ndarray, now_ns: int, qd_meas: np.ndarray | None = None) -> CycleOutput:
         self.steps.append(np.array(q))

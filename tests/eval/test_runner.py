@@ -206,7 +206,7 @@ def _with_adapt(cfg, **kw):  # type: ignore[no-untyped-def]
 
     a = TrocarAdaptConfig(**{"wall_stiffness_n_per_m": 500.0, "time_constant_s": 0.1,
                              "max_offset_m": 0.02, "max_rate_m_s": 0.01,
-                             "max_model_error_m": 0.001, **kw})
+                             "max_model_error_m": 0.001, "wrench_timeout_s": 0.05, **kw})
     tr = cfg.robot.trocar.model_copy(update={"adapt": a})
     return cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"trocar": tr})})
 

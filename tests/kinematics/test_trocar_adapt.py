@@ -114,3 +114,27 @@ def test_hold_drops_the_force_and_keeps_the_point() -> None:
         ad.on_force(rng.normal(0.0, 0.05, 3))
         ad.step(T, z, DT)
     assert np.linalg.norm(ad.p_hat) > 1e-4
+
+
+def test_state_says_what_the_adapter_did_and_why() -> None:
+    ad = _adapter(tau=0.1, max_model=0.001)
+    T = make_transform(np.eye(3), np.array([0.0, 0.0, 0.1]))
+    z = np.array([0.0, 0.0, 1.0])
+    assert (ad.state, ad.why) == ("held", "no wrench yet")
+    ad.on_force(np.array([0.1, 0.0, 0.0]))  # 0.2 mm at 500 N/m
+    p = ad.step(T, z, DT)
+    assert (ad.state, ad.why) == ("adapting", "") and p[0] > 0
+    ad.no_force("wrench stale: 80 ms old (limit 50 ms)")
+    assert ad.step(T, z, DT) is p  # held: nothing to integrate
+    assert (ad.state, ad.why) == ("held", "wrench stale: 80 ms old (limit 50 ms)")
+    assert ad.stale == 1 and ad.holds == 0
+    ad.on_force(np.array([0.1, 0.0, 0.0]))
+    ad.hold()
+    assert ad.why == "arm at rest" and not ad.has_force
+    for _ in range(400):  # a push the arm never follows: up to the anti-windup bound
+        ad.on_force(np.array([1.0, 0.0, 0.0]))
+        ad.step(T, z, DT)
+    assert ad.state == "held" and ad.why.startswith("anti-windup: 1.00 mm")
+    snap = ad.snapshot()
+    assert snap["state"] == "held" and snap["held_stale"] == 1 and snap["windup_stops"] > 0
+    assert snap["offset_mm"] == pytest.approx(1e3 * ad.offset_m(), abs=1e-3)

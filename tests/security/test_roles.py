@@ -22,6 +22,8 @@ def test_role_matrix_is_the_specification() -> None:
     assert _grants("robot") == {
         ("publish", "in/joint_state"),
         ("publish", "in/instruments"),
+        # The flange F/T sensor for the trocar adaptation (robot.trocar.adapt).
+        ("publish", "in/wrench"),
         ("subscribe", "out/joint_velocity"),
         ("liveliness", "alive/robot"),
         # The Toumai bridge contract (docs/toumai-bridge.md).

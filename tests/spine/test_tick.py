@@ -327,3 +327,109 @@ def test_frame_aligned_ticks_keep_the_acceleration_limit_over_uneven_gaps(
     assert max(ratios) <= 1.0 + 1e-6
     # The counter-example: the same gaps with the limit per period break it.
     assert max(accel_ratios(free, run_uneven(free, gaps, "deadline"))) > 1.5
+
+
+# --------------------------------------------------------------------------- in/wrench
+
+
+def with_adapt(cfg: LapctlConfig, timeout_s: float = 0.05) -> LapctlConfig:
+    """``cfg`` with the wall-force trocar adaptation (configs/robots/ur5e-scope-ft.toml's)."""
+    from lapctl.config.models import TrocarAdaptConfig
+
+    assert cfg.robot.trocar is not None
+    a = TrocarAdaptConfig(wall_stiffness_n_per_m=500.0, time_constant_s=0.1, max_offset_m=0.02,
+                          max_rate_m_s=0.01, max_model_error_m=0.001, wrench_timeout_s=timeout_s)
+    tr = cfg.robot.trocar.model_copy(update={"adapt": a})
+    return cfg.model_copy(update={"robot": cfg.robot.model_copy(update={"trocar": tr})})
+
+
+def test_the_wrench_reaches_the_adaptation_while_fresh_and_is_held_when_stale(
+        cfg: LapctlConfig) -> None:
+    from lapctl.wire.encode import encode_wrench
+
+    acfg = with_adapt(cfg)
+    ctrl = ScriptedController(acfg)
+    tick = Tick(acfg, controller=ctrl, adapter=Robot(acfg.robot.n_joints), clock=lambda: t[0])
+    q = np.asarray(acfg.robot.q_home_rad, dtype=float)
+    t = [10**18]
+
+    def at(ms: float) -> int:
+        t[0] = 10**18 + int(ms * MS)
+        tick.offer("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=t[0] // MS,
+                                                        stamp_ns=t[0]), t[0])
+        return t[0]
+
+    tick.run(at(0))
+    assert ctrl.forces[-1] == (None, "wrench never received")
+    now = at(10)
+    assert tick.offer("in/wrench", encode_wrench([0.1, -0.2, 0.3], seq=1, stamp_ns=now),
+                      now) is not None
+    tick.run(now)
+    f, why = ctrl.forces[-1]
+    np.testing.assert_array_equal(f, [0.1, -0.2, 0.3])
+    assert why == ""
+    tick.run(at(60))  # 50 ms old: still fresh, used again (a sensor slower than the loop)
+    np.testing.assert_array_equal(ctrl.forces[-1][0], [0.1, -0.2, 0.3])
+    tick.run(at(61))
+    assert ctrl.forces[-1] == (None, "wrench stale: 51 ms old (limit 50 ms)")
+    # Stale on arrival: refused and counted, the adaptation stays held.
+    now = at(70)
+    assert tick.offer("in/wrench", encode_wrench([1.0, 0.0, 0.0], seq=2, stamp_ns=now - 60 * MS),
+                      now) is None
+    tick.run(now)
+    assert ctrl.forces[-1][0] is None
+    snap = tick.inputs.snapshots()["in/wrench"]
+    assert snap["accepted"] == 1 and snap["rejected"] == {"stale": 1}
+    # A wrench does not hold the arm: the supervisor's state is its own.
+    assert tick.supervisor.state is S.IDLE
+
+
+def test_without_the_adaptation_no_wrench_is_read(cfg: LapctlConfig) -> None:
+    ctrl = ScriptedController(cfg)
+    tick = Tick(cfg, controller=ctrl, adapter=Robot(cfg.robot.n_joints), clock=lambda: 10**18)
+    tick.run(10**18)
+    assert ctrl.forces == []
+    assert "in/wrench" not in tick.inputs.snapshots()
+
+
+def test_status_says_why_the_adaptation_holds(cfg: LapctlConfig) -> None:
+    """The real controller: a stale wrench holds the adapted point and the status says so;
+    fresh again, the point follows the wall's push while the arm moves."""
+    from lapctl.eval.runner import lockstep_config
+    from lapctl.spine.report import status_line, trocar_snapshot
+    from lapctl.wire.encode import encode_wrench
+
+    acfg = lockstep_config(with_adapt(cfg))
+    ctrl = Controller(acfg, "fully_tracking")
+    robot = Robot(acfg.robot.n_joints)
+    t = [10**18]
+    tick = Tick(acfg, controller=ctrl, adapter=robot, clock=lambda: t[0])
+    q = np.asarray(acfg.robot.q_home_rad, dtype=float)
+    k = itertools.count()
+    for i in range(30):
+        t[0] = 10**18 + i * 10 * MS
+        feed(tick, q, next(k), t[0])
+        if i == 0:
+            tick.request("enable", None, t[0])
+        if i >= 10:  # a wall push of 0.25 N along the flange's x: 0.5 mm at 500 N/m
+            tick.offer("in/wrench", encode_wrench([0.25, 0.0, 0.0], seq=i, stamp_ns=t[0]), t[0])
+        tick.run(t[0], index=i)
+    snap = trocar_snapshot(tick)
+    assert snap is not None
+    assert snap["updates"] > 5 and snap["offset_mm"] > 0.01
+    assert snap["why"] in ("",) or snap["why"].startswith("anti-windup")
+    held_at: list[float] = []
+    for i in range(30, 45):  # the sensor stops: 150 ms without a wrench
+        t[0] = 10**18 + i * 10 * MS
+        feed(tick, q, next(k), t[0])
+        tick.run(t[0], index=i)
+        if i == 36:  # the last wrench (at i = 29) is 70 ms old: stale since i = 35
+            held_at = list(trocar_snapshot(tick)["p_in_base_m"])  # type: ignore[index]
+    p_adapted = held_at
+    snap = trocar_snapshot(tick)
+    assert snap is not None
+    assert snap["state"] == "held" and snap["why"].startswith("wrench stale: ")
+    assert snap["p_in_base_m"] == p_adapted  # held where it was
+    assert snap["held_stale"] >= 10
+    assert tick.supervisor.state is S.ACTIVE
+    assert "trocar held (wrench stale" in status_line({"state": "active", "trocar": snap})

@@ -28,6 +28,7 @@ from lapctl.wire import (
     decode_keypoints,
     decode_status,
     decode_target,
+    decode_wrench,
     encode_ctl_reply,
     encode_ctl_request,
     encode_deadman,
@@ -37,6 +38,7 @@ from lapctl.wire import (
     encode_keypoints,
     encode_status,
     encode_target,
+    encode_wrench,
     unpack,
 )
 from lapctl.wire.limits import MAX_PAYLOAD_BYTES, MAX_POINTS
@@ -278,6 +280,28 @@ def test_deadman_and_ctl_refused(limits: WireLimits) -> None:
     assert reason_of(decode_ctl_reply, raw(ok="yes", state="idle")) is R.TYPE
 
 
+def test_wrench_round_trip_and_refusals(limits: WireLimits) -> None:
+    env = decode_wrench(encode_wrench([0.25, -0.5, 3], seq=7, stamp_ns=STAMP), limits)
+    assert (env.seq, env.stamp_ns) == (7, STAMP)
+    assert env.body.force_n == (0.25, -0.5, 3.0) and env.body.torque_nm is None
+    w = decode_wrench(encode_wrench([0, 0, 1], [0.01, 0.02, -0.03], seq=8, stamp_ns=STAMP), limits)
+    assert w.body.torque_nm == (0.01, 0.02, -0.03)
+    assert decode_wrench(raw(force=[0, 0, 0], torque=None), limits).body.torque_nm is None
+    bad = [
+        ({}, R.MISSING),
+        ({"force": [0.0, 0.0]}, R.COUNT),
+        ({"force": [0.0, math.nan, 0.0]}, R.NON_FINITE),
+        ({"force": [0.0, math.inf, 0.0]}, R.NON_FINITE),
+        ({"force": [0.0, 0.0, 1001.0]}, R.RANGE),
+        ({"force": [True, 0.0, 0.0]}, R.TYPE),
+        ({"force": "1,2,3"}, R.TYPE),
+        ({"force": [0, 0, 0], "torque": [0.0, 101.0, 0.0]}, R.RANGE),
+        ({"force": [0, 0, 0], "torque": [0.0, 0.0]}, R.COUNT),
+    ]
+    for body, reason in bad:
+        assert reason_of(decode_wrench, raw(**body), limits) is reason, body
+
+
 def test_joint_velocity_beyond_limits_refused(limits: WireLimits) -> None:
     qd = [0.0] * limits.n_joints
     qd[1] = limits.qd_max_rad_s[1] * 1.01
@@ -299,7 +323,7 @@ _field_names = st.sampled_from(["v", "seq", "stamp_ns", "q", "qd", "points", "fr
 @given(payload=st.binary(max_size=300))
 def test_random_bytes_only_raise_decode_errors(limits: WireLimits, payload: bytes) -> None:
     for fn in (decode_joint_state, decode_keypoints, decode_instruments, decode_target,
-               decode_deadman, decode_joint_velocity):
+               decode_deadman, decode_joint_velocity, decode_wrench):
         with contextlib.suppress(WireDecodeError):
             fn(payload, limits)
 
