@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 
 from lapctl.config.models import LapctlConfig, TrocarAdaptConfig  # noqa: E402
 from lapctl.eval.runner import run_closed_loop, run_metrics  # noqa: E402
+from lapctl.exceptions import ConfigError  # noqa: E402
 from lapctl.resources import resolve_ref  # noqa: E402
 from lapctl.sim.scenario import (  # noqa: E402
     Scenario,
@@ -63,7 +64,11 @@ def _job(args: tuple[str, str, str, str, int, dict[str, Any], dict[str, Any]]) -
         scn = scn.model_copy(update={"trocar": scn.trocar.model_copy(update=scn_sets)})
     cfg = _config(scn, path, sets)
     t0 = time.perf_counter()
-    tr = run_closed_loop(cfg, scn, strategy, seed)
+    try:
+        tr = run_closed_loop(cfg, scn, strategy, seed)
+    except ConfigError as e:  # a scenario that does not fit the arm (csv-replay on the ECM)
+        return {"arm": arm, "scenario": scn_name, "strategy": strategy, "seed": seed,
+                "refused": str(e).splitlines()[0]}
     met = run_metrics(cfg, tr, None)
     row = {k: float(met.get(k, np.nan)) for k in KEYS}
     row.update(arm=arm, scenario=scn_name, strategy=strategy, seed=seed,
@@ -90,6 +95,8 @@ def main() -> None:
                     "robot.trocar.adapt")
     ap.add_argument("--point", choices=("config", "calibrated"), default="config")
     ap.add_argument("--force-std", type=float, default=0.0, help="F/T sensor noise [N]")
+    ap.add_argument("--wrench-timeout", type=float, default=0.05,
+                    help="robot.trocar.adapt.wrench_timeout_s with --adapt [s]")
     ap.add_argument("--json", help="write every row to this file")
     args = ap.parse_args()
     arms = [a.split("=", 1) for a in args.arms.split(",")]
@@ -99,7 +106,7 @@ def main() -> None:
         k, tau, off, rate, em = (float(v) for v in args.adapt.split(","))
         sets["adapt"] = {"wall_stiffness_n_per_m": k, "time_constant_s": tau,
                          "max_offset_m": off, "max_rate_m_s": rate, "max_model_error_m": em,
-                         "wrench_timeout_s": 0.05}
+                         "wrench_timeout_s": args.wrench_timeout}
     scn_sets: dict[str, Any] = {"controller_point": args.point,
                                 "force_sensor_std_n": args.force_std}
     todo = [(a, p, s, st, seed, sets, scn_sets) for a, p in arms for s in scns
@@ -113,6 +120,10 @@ def main() -> None:
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
         for r in pool.imap(_job, todo):
             rows.append(r)
+            if "refused" in r:
+                print(f"| {r['arm']} | {r['scenario']} | {r['strategy']} | {r['seed']} | "
+                      f"refused: {r['refused']} |", flush=True)
+                continue
             print(f"| {r['arm']} | {r['scenario']} | {r['strategy']} | {r['seed']} | "
                   f"{100 * r['fovsr']:.2f} | {r['mac']:.4f} | {r['rcm_error_max_mm']:.2f} | "
                   f"{r['rcm_error_rms_mm']:.2f} | {r['rcm_model_error_max_mm']:.2f} | "

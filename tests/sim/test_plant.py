@@ -323,3 +323,24 @@ def test_done_after_duration(cfg: LapctlConfig) -> None:
         steps += 1
     assert steps == 50
     assert plant.t_s == pytest.approx(0.5)
+
+
+def test_base_frame_paths_refused_on_an_arm_they_do_not_fit() -> None:
+    """csv-replay's tip paths are in the default UR5e's base frame; the dVRK ECM's base is at
+    its RCM, so they start behind its camera: refused with the scenario's TOML path, while the
+    UR5e accepts them (they start at the centre of its image)."""
+    from pathlib import Path
+
+    from lapctl.exceptions import ConfigError
+
+    scn = load_scenario("csv-replay")
+    SimPlant(load_scenario_config(scn), scn, 0)  # the arm the paths were written for
+    ecm = Path(__file__).resolve().parents[2] / "configs/robots/dvrk-ecm.toml"
+    with pytest.raises(ConfigError) as ei:
+        SimPlant(load_scenario_config(scn, ecm), scn, 0)
+    paths = [p for p, _ in ei.value.problems]
+    assert paths == ["instruments[0].frame", "instruments[1].frame"]
+    assert "0.159 m behind the camera of robot ecm0" in ei.value.problems[0][1]
+    # camera_home paths fit every arm: paper-sim on the ECM builds.
+    ps = load_scenario("paper-sim")
+    SimPlant(load_scenario_config(ps, ecm), ps, 0)
