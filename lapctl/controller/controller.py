@@ -58,6 +58,9 @@ class _TipFrame:
 # of it.
 _CONFLICT_ENTER = 1.0
 _CONFLICT_EXIT = 0.9
+# The margins' start covariance under controller.margin_source = "gp" (read only).
+_ZERO_COV = np.zeros((2, 2))
+_ZERO_COV.flags.writeable = False
 
 
 def n_tip_slots(cfg: LapctlConfig) -> int:
@@ -537,8 +540,8 @@ class Controller:
             gpc = self.cfg.gp
             realized = None if lag is None else (steps - lag[0]) @ J.T
             mu, var_gp, sigma = gp_horizon(
-                self.gp, Z, steps @ J.T, realized, Sigma0, p.dt_s, gpc.mean_max_ratio,
-                gpc.min_confidence, gpc.process_noise_variance)
+                self.gp, Z, steps @ J.T, realized, self._margin_cov(Sigma0), p.dt_s,
+                gpc.mean_max_ratio, gpc.min_confidence, gpc.process_noise_variance)
         else:
             mu = np.zeros((p.Np, 2))
             sigma = np.zeros(p.Np + 1)
@@ -962,6 +965,14 @@ class Controller:
         live = [st.id for st in tips if st is not None]
         return want if want in live else (live[0] if live else "")
 
+    def _margin_cov(self, cov: Array) -> Array:
+        """The start covariance (2, 2) [f-units^2] of EQcov for the margins: the filter's
+        ``cov`` under ``controller.margin_source = "estimate_and_gp"``, zero under ``"gp"``
+        (only the GP's posterior variance and the process noise widen the margin)."""
+        if self.cfg.controller.margin_source == "gp":
+            return _ZERO_COV
+        return cov
+
     def _tip_inputs(
         self, tips: list[TipState | None], steps: Array, var: Array | None
     ) -> tuple[TipInputs, ...]:
@@ -985,7 +996,8 @@ class Controller:
             sb[0] = st.s
             sb[1:] = st.s + p.dt_s * np.cumsum(vel, axis=0)
             if var is not None:
-                sig = propagate_sigma_s(st.cov, var, p.dt_s, self.cfg.gp.process_noise_variance)
+                sig = propagate_sigma_s(self._margin_cov(st.cov), var, p.dt_s,
+                                        self.cfg.gp.process_noise_variance)
             else:
                 sig = np.zeros(p.Np + 1)
             sig_min = min(sig_min, float(sig[-1]))
