@@ -297,6 +297,8 @@ def lean_vs_reference(
     the same load and the same scene:
 
     - ``lean`` / ``reference``: cycles back to back (as every other bench loop runs them);
+      ``lean`` with the compiled kernels of :mod:`lapctl.accel` where numba is installed,
+      ``lean_numpy`` the same path without them, ``reference`` the reference path in numpy;
     - ``lean_paced``: the lean path with a sleep to the next ``1 / loop.rate_hz`` deadline after
       each cycle, as the daemon runs it (the caches and the CPU go cold between ticks: the
       daemon's overhead, docs/performance.md "Daemon overhead").
@@ -308,12 +310,16 @@ def lean_vs_reference(
     run.run(30)
     period = 1.0 / cfg.loop.rate_hz
     samples: dict[str, dict[str, list[float]]] = {}
-    variants = ("lean", "reference", "lean_paced")
+    from lapctl import accel
+
+    compiled = accel.enabled()
+    variants = ("lean", "lean_numpy", "reference", "lean_paced")
     done = 0
     while done < n_cycles:
         m = min(chunk, n_cycles - done)
         for v in variants:
             run.ctl.set_lean(v != "reference")
+            accel.set_enabled(compiled and v in ("lean", "lean_paced"))
             run.samples = {}
             if v == "lean_paced":
                 for _ in range(m):
@@ -330,8 +336,10 @@ def lean_vs_reference(
                 progress(m)
         done += m
     run.ctl.set_lean(True)
+    accel.set_enabled(compiled)
     out: dict[str, Any] = {v: {k: summary_us(samples.get(v, {}).get(k, []))
-                               for k in ("estimate", "gp", "build", "solve", "cycle", "tick")}
+                               for k in ("estimate", "gp", "build", "solve", "cycle", "filter",
+                                         "tick")}
                            for v in variants}
 
     def ratio(a: str, b: str) -> float | None:
@@ -339,6 +347,8 @@ def lean_vs_reference(
         return round(x / y, 3) if x and y else None
 
     out["cycle_p50_ratio_reference_over_lean"] = ratio("reference", "lean")
+    out["cycle_p50_ratio_numpy_over_compiled"] = ratio("lean_numpy", "lean")
+    out["compiled_kernels"] = compiled
     out["cycle_p50_ratio_paced_over_back_to_back"] = ratio("lean_paced", "lean")
     out["preset"] = preset
     return out

@@ -42,7 +42,7 @@ class BenchOptions:
         n = len(cyc.PRESETS)
         cyc_steps = n * 2 * self.cycles + n * (len(cyc.SOLVERS) - 2) * self.ref_cycles
         cyc_steps += 4 * self.cycles  # rcm_overhead: 2 presets x with / without the trocar
-        cyc_steps += 3 * self.cycles  # lean_vs_reference: lean, reference, lean paced
+        cyc_steps += 4 * self.cycles  # lean_vs_reference: lean, lean numpy, reference, paced
         return cyc_steps + len(self.rates_hz) + 3 * self.e2e_frames + 3
 
 

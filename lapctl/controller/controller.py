@@ -13,6 +13,7 @@ from statistics import NormalDist
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl import accel
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
@@ -154,6 +155,7 @@ class Controller:
         """``residual_oracle``: use its mean instead of the GP's (zero variance), evaluation only."""
         self.cfg = cfg
         self.residual_oracle = residual_oracle
+        accel.warm()  # compile / load the kernels now, not in the first cycle
         #: The lean path (one-pass QP builder, closed-form filter step); False runs the reference
         #: path (build_qp, filterpy) on the same state: the same results, for before/after figures.
         self.lean = True

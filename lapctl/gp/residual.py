@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import lapack
 
+from lapctl import accel
 from lapctl.config.models import GPConfig, LapctlConfig
 from lapctl.exceptions import LapctlError
 from lapctl.gp.kernel import se_kernel_scaled
@@ -262,6 +263,8 @@ class ResidualGP:
             if "e_u_f" not in names or "e_v_f" not in names:
                 raise LapctlError("gp.prior_mean = 'lag' needs 'lag_image' among gp.features")
             self._mean_cols = np.array([names.index("e_u_f"), names.index("e_v_f")])
+        self._mean_idx = (np.zeros(0, dtype=np.int64) if self._mean_cols is None
+                          else self._mean_cols.astype(np.int64))
 
         n_max = self.offline_max + self.window
         self._inv_ls = 1.0 / ls
@@ -433,6 +436,13 @@ class ResidualGP:
             return self.prior_mean(zs), prior
         if self._dirty:
             self._factorize()
+        if accel.enabled():
+            mean_c = np.empty((m, N_OUTPUTS))
+            var_c = np.empty(m)
+            accel.gp_predict(np.ascontiguousarray(zs), self._inv_ls, self._lin, self._inv_u0,
+                             self._Zsc[:n], self._Zlin[:n], self.signal_variance, self._alpha,
+                             self._chol, self._mean_idx, mean_c, var_c)
+            return mean_c, var_c
         ks = self._kernel(zs * self._inv_ls, zlin, n)
         mean = ks @ self._alpha
         if self._mean_cols is not None:

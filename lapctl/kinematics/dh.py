@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl import accel
 from lapctl.config.models import RobotConfig
 
 Array = NDArray[np.float64]
@@ -83,8 +84,13 @@ class DHArm:
 
     def frames(self, q: Sequence[float] | Array) -> Array:
         """``[T_0, T_1, ..., T_n]`` (n + 1, 4, 4): base (identity), then each link frame in ``base``."""
-        links = self.link_transforms(q)
         F = np.empty((self.n + 1, 4, 4))
+        if accel.enabled():
+            accel.dh_frames(self.a_m, self.d_m, self.alpha_rad, self.theta_offset_rad,
+                            self.prismatic, self.convention == "standard",
+                            np.ascontiguousarray(q, dtype=float), F)
+            return F
+        links = self.link_transforms(q)
         F[0] = np.eye(4)
         for i in range(self.n):
             np.matmul(F[i], links[i], out=F[i + 1])
@@ -104,6 +110,11 @@ class DHArm:
         return self._jacobian_from_frames(frames, T_tool[:3, 3])
 
     def _jacobian_from_frames(self, frames: Array, p: Array) -> Array:
+        if accel.enabled():
+            J = np.empty((6, self.n))
+            accel.dh_jacobian(frames, np.ascontiguousarray(p, dtype=float), self.prismatic,
+                              self.convention == "standard", J)
+            return J
         # Standard DH: joint i moves about z of frame i-1; modified: about z of frame i.
         F = frames[:-1] if self.convention == "standard" else frames[1:]  # (n, 4, 4)
         z = F[:, :3, 2]

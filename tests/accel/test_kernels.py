@@ -1,0 +1,96 @@
+"""The compiled kernels (lapctl.accel) against the numpy code they replace, on the same inputs:
+DH frames and Jacobians (standard, modified, prismatic joints), the GP posterior (SE, SE x
+linear, lag prior mean, growing data), and the switch itself."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from lapctl import accel
+from lapctl.kinematics.dh import DHArm
+from tests.gp.test_lag_inputs import D, _cfg, _samples
+
+pytestmark = pytest.mark.skipif(not accel.AVAILABLE, reason="numba is not installed")
+
+
+@pytest.fixture(autouse=True)
+def _restore() -> Iterator[None]:
+    old = accel.enabled()
+    yield
+    accel.set_enabled(old)
+
+
+def _both(fn):  # type: ignore[no-untyped-def]
+    accel.set_enabled(False)
+    ref = fn()
+    accel.set_enabled(True)
+    got = fn()
+    return ref, got
+
+
+def _arm(rng: np.random.Generator, convention: str, prismatic: list[bool]) -> DHArm:
+    n = len(prismatic)
+    return DHArm(a_m=rng.uniform(-0.5, 0.5, n), d_m=rng.uniform(-0.3, 0.3, n),
+                 alpha_rad=rng.uniform(-np.pi, np.pi, n),
+                 theta_offset_rad=rng.uniform(-np.pi, np.pi, n),
+                 prismatic=np.array(prismatic), convention=convention)
+
+
+@pytest.mark.parametrize("convention", ["standard", "modified"])
+@pytest.mark.parametrize("prismatic", [[False] * 6, [False, False, True, False, False, False, True]])
+def test_dh_frames_and_jacobian_equal_numpy(convention: str, prismatic: list[bool]) -> None:
+    rng = np.random.default_rng(len(prismatic) + len(convention))
+    T_tool = np.eye(4)
+    T_tool[:3, 3] = [0.01, -0.02, 0.2]
+    for _ in range(20):
+        arm = _arm(rng, convention, prismatic)
+        q = rng.uniform(-np.pi, np.pi, arm.n)
+        (F0, T0, J0), (F1, T1, J1) = _both(
+            lambda arm=arm, q=q: (arm.frames(q), *arm.fk_and_jacobian(q, T_tool)))
+        np.testing.assert_allclose(F1, F0, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(T1, T0, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(J1, J0, rtol=0, atol=1e-14)
+        # a list and a strided view are accepted as the numpy path accepts them
+        _, Jl = _both(lambda arm=arm, q=q: arm.jacobian(list(q)))
+        _, Jv = _both(lambda arm=arm, q=q: arm.jacobian(np.repeat(q, 2)[::2]))
+        np.testing.assert_array_equal(Jl, Jv)
+
+
+@pytest.mark.parametrize("kernel", ["squared_exponential", "se_linear_u"])
+@pytest.mark.parametrize("prior_mean", ["zero", "lag"])
+def test_gp_predict_equals_numpy(kernel: str, prior_mean: str) -> None:
+    from lapctl.gp import ResidualGP
+
+    rng = np.random.default_rng(7)
+    gp = ResidualGP(_cfg(kernel=kernel, prior_mean=prior_mean), n_inputs=D)
+    Zd, Yd = _samples(rng, 45)
+    gp.set_offline(Zd[:20], Yd[:20])
+    checked = 0
+    for z, y in zip(Zd[20:], Yd[20:], strict=True):
+        gp.add_sample(z, y)  # the factor changes size and slots: each n is checked
+        Z, _ = _samples(rng, 10)
+        Z[:3] *= 6.0  # far from the data: variance near the prior
+        (m0, v0), (m1, v1) = _both(lambda Z=Z: gp.predict(Z))
+        scale = max(float(np.max(np.abs(m0))), 1e-12)
+        np.testing.assert_allclose(m1, m0, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(v1, v0, rtol=0, atol=1e-12 * float(np.max(np.abs(v0))))
+        assert np.all(v1 >= 0.0)
+        checked += 1
+    assert checked == 25
+
+
+def test_switch_and_environment() -> None:
+    import subprocess
+    import sys
+
+    assert accel.set_enabled(False) in (True, False)
+    assert not accel.enabled()
+    accel.set_enabled(True)
+    assert accel.enabled()
+    code = "from lapctl import accel; print(accel.enabled())"
+    out = subprocess.run([sys.executable, "-c", code], env={"LAPCTL_NUMBA": "0", "PATH": ""},
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
