@@ -114,6 +114,58 @@ def dh_jacobian(frames: Array, p: Array, prismatic: NDArray[np.bool_], standard:
 
 
 @_jit
+def _gp_point(zs: Array, j: int, inv_ls: Array, lin: NDArray[np.int64], inv_u0: Array,
+              Zsc: Array, Zlin: Array, sf2: float, alpha: Array, chol: Array,
+              mean_cols: NDArray[np.int64], a: Array, al: Array, k: Array,
+              mean: Array, var: Array) -> float:
+    """Posterior at row ``j`` of ``zs`` into ``mean[j]``, ``var[j]``; returns the prior
+    variance there. ``a``, ``al``, ``k``: scratch (D,), (L,), (n,)."""
+    D = zs.shape[1]
+    n = Zsc.shape[0]
+    L = lin.shape[0]
+    for c in range(D):
+        a[c] = zs[j, c] * inv_ls[c]
+    prior = sf2
+    if L:
+        s = 0.0
+        for c in range(L):
+            al[c] = zs[j, lin[c]] * inv_u0[c]
+            s += al[c] * al[c]
+        prior = sf2 * s
+    m0 = 0.0
+    m1 = 0.0
+    for i in range(n):
+        sq = 0.0
+        for c in range(D):
+            dd = a[c] - Zsc[i, c]
+            sq += dd * dd
+        ki = sf2 * math.exp(-0.5 * sq)
+        if L:
+            dot = 0.0
+            for c in range(L):
+                dot += al[c] * Zlin[i, c]
+            ki *= dot
+        k[i] = ki
+        m0 += ki * alpha[i, 0]
+        m1 += ki * alpha[i, 1]
+    if mean_cols.shape[0]:
+        m0 -= zs[j, mean_cols[0]]
+        m1 -= zs[j, mean_cols[1]]
+    mean[j, 0] = m0
+    mean[j, 1] = m1
+    # v = L^-1 k by forward substitution; var = prior - |v|^2, clipped at 0.
+    vv = 0.0
+    for i in range(n):
+        s = k[i]
+        for c in range(i):
+            s -= chol[i, c] * k[c]
+        k[i] = s / chol[i, i]
+        vv += k[i] * k[i]
+    var[j] = max(prior - vv, 0.0)
+    return prior
+
+
+@_jit
 def gp_predict(zs: Array, inv_ls: Array, lin: NDArray[np.int64], inv_u0: Array,
                Zsc: Array, Zlin: Array, sf2: float, alpha: Array, chol: Array,
                mean_cols: NDArray[np.int64], mean: Array, var: Array) -> None:
@@ -121,52 +173,58 @@ def gp_predict(zs: Array, inv_ls: Array, lin: NDArray[np.int64], inv_u0: Array,
     (m, D) from the scaled data ``Zsc`` (n, D), ``Zlin`` (n, L), ``alpha`` (n, 2) and the
     lower Cholesky factor ``chol`` (n, n) of Lambda (its upper triangle is not read).
     ``lin`` empty: the plain SE kernel; ``mean_cols`` empty: zero prior mean."""
-    m, D = zs.shape
-    n = Zsc.shape[0]
-    L = lin.shape[0]
-    a = np.empty(D)
-    al = np.empty(L)
-    k = np.empty(n)
+    a = np.empty(zs.shape[1])
+    al = np.empty(lin.shape[0])
+    k = np.empty(Zsc.shape[0])
+    for j in range(zs.shape[0]):
+        _gp_point(zs, j, inv_ls, lin, inv_u0, Zsc, Zlin, sf2, alpha, chol, mean_cols, a, al, k,
+                  mean, var)
+
+
+@_jit
+def gp_horizon(zs: Array, inv_ls: Array, lin: NDArray[np.int64], inv_u0: Array,
+               Zsc: Array, Zlin: Array, sf2: float, alpha: Array, chol: Array,
+               mean_cols: NDArray[np.int64], nominal: Array, realized: Array, max_ratio: float,
+               min_confidence: float, Sigma0: Array, dt_s: float, sigma_w2: float,
+               mean: Array, var: Array, sigma: Array) -> None:
+    """``lapctl.gp.horizon.gp_horizon`` with data in one pass: the posterior (``gp_predict``),
+    ``bounded_mean`` (gate on ``1 - var / prior < min_confidence`` to the prior mean, cap at
+    ``max_ratio`` times the larger of ``|nominal|`` and ``|realized|``; ``realized`` (0, 2)
+    when there is none) into ``mean``, and ``propagate_sigma_s`` into ``sigma`` (m + 1,)."""
+    m = zs.shape[0]
+    a = np.empty(zs.shape[1])
+    al = np.empty(lin.shape[0])
+    k = np.empty(Zsc.shape[0])
+    use_real = realized.shape[0] > 0
     for j in range(m):
-        for c in range(D):
-            a[c] = zs[j, c] * inv_ls[c]
-        prior = sf2
-        if L:
-            s = 0.0
-            for c in range(L):
-                al[c] = zs[j, lin[c]] * inv_u0[c]
-                s += al[c] * al[c]
-            prior = sf2 * s
-        m0 = 0.0
-        m1 = 0.0
-        for i in range(n):
-            sq = 0.0
-            for c in range(D):
-                dd = a[c] - Zsc[i, c]
-                sq += dd * dd
-            ki = sf2 * math.exp(-0.5 * sq)
-            if L:
-                dot = 0.0
-                for c in range(L):
-                    dot += al[c] * Zlin[i, c]
-                ki *= dot
-            k[i] = ki
-            m0 += ki * alpha[i, 0]
-            m1 += ki * alpha[i, 1]
-        if mean_cols.shape[0]:
-            m0 -= zs[j, mean_cols[0]]
-            m1 -= zs[j, mean_cols[1]]
-        mean[j, 0] = m0
-        mean[j, 1] = m1
-        # v = L^-1 k by forward substitution; var = prior - |v|^2, clipped at 0.
-        vv = 0.0
-        for i in range(n):
-            s = k[i]
-            for c in range(i):
-                s -= chol[i, c] * k[c]
-            k[i] = s / chol[i, i]
-            vv += k[i] * k[i]
-        var[j] = max(prior - vv, 0.0)
+        prior = _gp_point(zs, j, inv_ls, lin, inv_u0, Zsc, Zlin, sf2, alpha, chol, mean_cols,
+                          a, al, k, mean, var)
+        if (1.0 - var[j] / max(prior, 1e-300)) < min_confidence:
+            if mean_cols.shape[0]:
+                mean[j, 0] = -zs[j, mean_cols[0]]
+                mean[j, 1] = -zs[j, mean_cols[1]]
+            else:
+                mean[j, 0] = 0.0
+                mean[j, 1] = 0.0
+        ref = math.sqrt(nominal[j, 0] * nominal[j, 0] + nominal[j, 1] * nominal[j, 1])
+        if use_real:
+            rr = math.sqrt(realized[j, 0] * realized[j, 0] + realized[j, 1] * realized[j, 1])
+            ref = max(ref, rr)
+        ref *= max_ratio
+        norm = math.sqrt(mean[j, 0] * mean[j, 0] + mean[j, 1] * mean[j, 1])
+        if norm > ref:
+            f = ref / max(norm, 1e-300)
+            mean[j, 0] *= f
+            mean[j, 1] *= f
+    a0, d0, b0 = Sigma0[0, 0], Sigma0[1, 1], Sigma0[0, 1]
+    lmax0 = 0.5 * (a0 + d0) + math.hypot(0.5 * (a0 - d0), b0)
+    base = max(lmax0, 0.0)
+    b2 = dt_s * dt_s
+    sigma[0] = math.sqrt(0.0 * b2 + base)
+    acc = 0.0
+    for j in range(m):
+        acc += var[j] + sigma_w2
+        sigma[j + 1] = math.sqrt(acc * b2 + base)
 
 
 def warm() -> None:
@@ -186,10 +244,13 @@ def warm() -> None:
     chol = np.asfortranarray(np.eye(2))
     alpha = np.asfortranarray(np.zeros((2, 2)))
     for lin in (idx, none):
-        gp_predict(np.zeros((1, 2)), np.ones(2), lin, np.ones(lin.shape[0]), np.zeros((2, 2)),
-                   np.zeros((2, lin.shape[0])), 1.0, alpha, chol, none, np.empty((1, 2)),
-                   np.empty(1))
+        args = (np.zeros((1, 2)), np.ones(2), lin, np.ones(lin.shape[0]), np.zeros((2, 2)),
+                np.zeros((2, lin.shape[0])), 1.0, alpha, chol, none)
+        gp_predict(*args, np.empty((1, 2)), np.empty(1))
+        for real in (np.zeros((1, 2)), np.zeros((0, 2))):
+            gp_horizon(*args, np.zeros((1, 2)), real, 0.5, 0.5, np.eye(2), 0.01, 1e-4,
+                       np.empty((1, 2)), np.empty(1), np.empty(2))
 
 
-__all__ = ["AVAILABLE", "dh_frames", "dh_jacobian", "enabled", "gp_predict", "set_enabled",
-           "warm"]
+__all__ = ["AVAILABLE", "dh_frames", "dh_jacobian", "enabled", "gp_horizon", "gp_predict",
+           "set_enabled", "warm"]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl import accel
 from lapctl.gp.fallback import bounded_mean
 from lapctl.gp.propagate import propagate_sigma_s
 from lapctl.gp.residual import ResidualGP
@@ -18,7 +19,11 @@ def gp_horizon(
     dt_s: float, max_ratio: float, min_confidence: float, process_noise_variance: float,
 ) -> tuple[Array, Array, Array]:
     """``(mu (Np, 2), var (Np,), sigma (Np + 1,))`` at the horizon's inputs ``Z`` (Np, D):
-    the bounded mean [f-units/s], the GP's posterior variance and the image std [f-units]."""
+    the bounded mean [f-units/s], the GP's posterior variance and the image std [f-units].
+    With the compiled kernels (:mod:`lapctl.accel`) and data, the three in one kernel."""
+    if accel.enabled() and gp.n_samples:
+        return gp.horizon_compiled(Z, nominal_vel, realized_vel, Sigma0, dt_s, max_ratio,
+                                   min_confidence, process_noise_variance)
     mu, var = gp.predict(Z)
     bounded_mean(mu, var, gp.prior_variance(Z), nominal_vel, max_ratio, min_confidence,
                  fallback=lambda: gp.prior_mean(Z), realized_vel=realized_vel, out=mu)

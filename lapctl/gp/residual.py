@@ -37,6 +37,7 @@ from lapctl.gp.kernel import se_kernel_scaled
 Array = NDArray[np.float64]
 
 N_OUTPUTS = 2
+_NO_ROWS = np.zeros((0, N_OUTPUTS))
 OFFLINE_FORMAT = "lapctl-gp-offline"
 OFFLINE_FORMAT_VERSION = 1
 _OFFLINE_KEYS = ("Z", "Y", "format", "version", "feature_names", "n_inputs")
@@ -455,6 +456,31 @@ class ResidualGP:
         np.subtract(prior, var, out=var)
         np.maximum(var, 0.0, out=var)
         return mean, var
+
+    def horizon_compiled(
+        self, Zs: Array, nominal_vel: Array, realized_vel: Array | None, Sigma0: Array,
+        dt_s: float, max_ratio: float, min_confidence: float, process_noise_variance: float,
+    ) -> tuple[Array, Array, Array]:
+        """:func:`lapctl.gp.horizon.gp_horizon` in one compiled kernel (:mod:`lapctl.accel`,
+        numba installed and the GP has data): ``(mu (m, 2), var (m,), sigma (m + 1,))``."""
+        zs = np.ascontiguousarray(Zs, dtype=float)
+        if zs.ndim != 2 or zs.shape[1] != self.n_inputs:
+            raise LapctlError(f"predict needs Zs (m, {self.n_inputs}), got {zs.shape}")
+        if not np.isfinite(zs).all():
+            raise LapctlError("predict: Zs holds non-finite values")
+        n, m = self.n_samples, zs.shape[0]
+        if self._dirty:
+            self._factorize()
+        mean = np.empty((m, N_OUTPUTS))
+        var = np.empty(m)
+        sigma = np.empty(m + 1)
+        real = _NO_ROWS if realized_vel is None else np.ascontiguousarray(realized_vel, dtype=float)
+        accel.gp_horizon(zs, self._inv_ls, self._lin, self._inv_u0, self._Zsc[:n],
+                         self._Zlin[:n], self.signal_variance, self._alpha, self._chol,
+                         self._mean_idx, np.ascontiguousarray(nominal_vel, dtype=float), real,
+                         max_ratio, min_confidence, np.ascontiguousarray(Sigma0, dtype=float),
+                         dt_s, process_noise_variance, mean, var, sigma)
+        return mean, var, sigma
 
     # ------------------------------------------------------------------ files
 

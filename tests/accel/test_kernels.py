@@ -94,3 +94,29 @@ def test_switch_and_environment() -> None:
     out = subprocess.run([sys.executable, "-c", code], env={"LAPCTL_NUMBA": "0", "PATH": ""},
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("prior_mean", ["zero", "lag"])
+def test_fused_gp_horizon_equals_numpy(prior_mean: str) -> None:
+    from lapctl.gp import ResidualGP
+    from lapctl.gp.horizon import gp_horizon
+
+    rng = np.random.default_rng(11)
+    gp = ResidualGP(_cfg(prior_mean=prior_mean), n_inputs=D)
+    Zd, Yd = _samples(rng, 40)
+    gp.set_offline(Zd, Yd)
+    gated = capped = 0
+    for k in range(40):
+        Z, _ = _samples(rng, 10)
+        Z[: k % 4] *= 8.0
+        nom = rng.normal(0.0, 0.02 * (k % 3), (10, 2))
+        real = None if k % 2 else rng.normal(0.0, 0.02, (10, 2))
+        S0 = np.array([[2e-5, 3e-6], [3e-6, 1e-5]])
+        ref, got = _both(lambda Z=Z, nom=nom, real=real, S0=S0: gp_horizon(
+            gp, Z, nom, real, S0, 0.01, 0.5, 0.5, 1e-4))
+        for a, b in zip(ref, got, strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-15)
+        mu_raw, var = gp.predict(Z)
+        gated += int(np.any(1.0 - var / gp.prior_variance(Z) < 0.5))
+        capped += int(np.any(np.linalg.norm(got[0], axis=1) < np.linalg.norm(mu_raw, axis=1) - 1e-12))
+    assert gated > 0 and capped > 0

@@ -95,7 +95,7 @@ def test_bounded_mean_numbers() -> None:
     np.testing.assert_allclose(same[:3], mu[:3])
 
 
-def test_controller_uses_at_most_the_bounded_mean() -> None:
+def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     # A GP taught nonsense (residuals of 50 f-units/s): the controller's prediction departs from
     # VisionSafe's by at most mean_max_ratio |J u| per step, and it stays in its limits.
     from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
@@ -108,8 +108,9 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
     rng = np.random.default_rng(0)
     Zo = np.hstack([rng.uniform(-0.3, 0.3, (40, 2)), rng.uniform(-0.05, 0.05, (40, 6))])
     ctl = Controller(cfg, strategy="visionsafe_enhanced", gp_offline=(Zo, np.full((40, 2), 50.0)))
-    # The spy sits on the bounded_mean the GP step calls (in place); the lean path (lean QP
-    # build and filter) must give the same cycle, checked at the end.
+    # The spy sits on the bounded_mean the GP step calls on the numpy path (in place); the
+    # lean path (lean QP build and filter, and the compiled GP kernel when kernel_path is
+    # "compiled") must give the same cycle, checked at the end.
     ctl.set_lean(False)
     lean = Controller(cfg, strategy="visionsafe_enhanced", gp_offline=(Zo, np.full((40, 2), 50.0)))
     assert ctl.gp.n_inputs == names
@@ -127,6 +128,9 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
     ctl.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 1000.0, 512.0, 0.08),)), 0)
     mp = pytest.MonkeyPatch()
     mp.setattr(gh, "bounded_mean", spy)
+    from lapctl import accel
+
+    was = accel.set_enabled(False)
     try:
         ctl.step(q, 0)
         p = ctl.params
@@ -134,6 +138,7 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
         steps = U_shift[np.minimum(np.arange(p.Np), p.Nc - 1)]
         out = ctl.step(q, 10_000_000)  # the second cycle linearizes about a non-zero plan
     finally:
+        accel.set_enabled(was)
         mp.undo()
     assert out.status == CycleStatus.OK
     mu_raw, vel, used = seen[-1]
@@ -145,5 +150,8 @@ def test_controller_uses_at_most_the_bounded_mean() -> None:
     lean.on_keypoints(KeypointFrame(0, (Keypoint("tool1", 1000.0, 512.0, 0.08),)), 0)
     lean.step(q, 0)
     out_lean = lean.step(q, 10_000_000)
-    np.testing.assert_array_equal(lean._mu_prev, used)
+    if kernel_path == "numpy":
+        np.testing.assert_array_equal(lean._mu_prev, used)
+    else:  # the compiled posterior sums in another order: equal to rounding
+        np.testing.assert_allclose(lean._mu_prev, used, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out_lean.qd, out.qd, rtol=0.0, atol=1e-12)
