@@ -227,9 +227,190 @@ def gp_horizon(zs: Array, inv_ls: Array, lin: NDArray[np.int64], inv_u0: Array,
         sigma[j + 1] = math.sqrt(acc * b2 + base)
 
 
+@_jit
+def qp_build(
+    # layout and parameters
+    n: int, mj: int, mf: int, cbf0: int, ch0: int, rcm0: int, center: bool, use_gp: bool,
+    scale: bool, dt_s: float, q_weight: float, r_comfort: float, k_cbf: float, beta: float,
+    rho_min: float, r_fov: float, kappa_s: float, dtC: Array, P_const: Array, c_const: Array,
+    q_min: Array, q_max: Array, d_acc: Array, inv_fixed: Array, tmpl: Array,
+    # inputs of the cycle
+    s0: Array, J: Array, drift: Array, mu: Array, sigma: Array, s_bar: Array, q0: Array,
+    u_prev: Array, d0: Array,
+    # RCM (rcm0 < 0: none): H (n, n), g (n,) of the cost (empty: none), Ci (S, Nc), CtC,
+    # c_sum, b_const (M + 2,), N_ext (M + 2, 3), J_mm (2, n), Jd_mm (n,), e0_mm (2,), d0_mm
+    H: Array, g: Array, Ci: Array, CtC: Array, c_sum: Array, b_const: Array, N_ext: Array,
+    J_mm: Array, Jd_mm: Array, e0_mm: Array, d0_mm: float,
+    # outputs
+    P: Array, c: Array, A: Array, lo: Array, hi: Array, S0: Array, Gamma: Array, norms: Array,
+) -> None:
+    """``lapctl.vpc.lean.QpBuilder.build`` for comfort / center tracking with the linearized
+    circle CBF (``cbf0 < 0``: none), the chance rows (``ch0 < 0``: none) and the RCM rows
+    (``rcm0 < 0``: none), in loops: the same QP to rounding (``tests/accel``)."""
+    Np, Nc = dtC.shape
+    nu = Nc * n
+    nx = P.shape[0]
+    m = A.shape[0]
+    # S0 = s0 + dt (i drift + cumsum mu) (predict_free).
+    a0 = 0.0
+    a1 = 0.0
+    for i in range(Np):
+        if use_gp:
+            a0 += mu[i, 0]
+            a1 += mu[i, 1]
+        S0[i, 0] = (a0 + (i + 1.0) * drift[0]) * dt_s + s0[0]
+        S0[i, 1] = (a1 + (i + 1.0) * drift[1]) * dt_s + s0[1]
+    # Gamma[2 i + r, j n + k] = dt C[i, j] J[r, k] (EQpred).
+    for i in range(Np):
+        for r in range(2):
+            for j in range(Nc):
+                cij = dtC[i, j]
+                for kk in range(n):
+                    Gamma[2 * i + r, j * n + kk] = cij * J[r, kk]
+    # Cost: constant part, the tracking term (comfort disk or centre), the RCM error.
+    for a in range(nx):
+        c[a] = c_const[a]
+        for b in range(nx):
+            P[a, b] = P_const[a, b]
+    w2 = np.empty(2 * Np)
+    e0 = np.empty(2 * Np)
+    for i in range(Np):
+        sb0, sb1 = s_bar[i + 1, 0], s_bar[i + 1, 1]
+        if center:
+            w = 1.0
+            e0[2 * i], e0[2 * i + 1] = S0[i, 0], S0[i, 1]
+        else:
+            nrm = math.sqrt(sb0 * sb0 + sb1 * sb1)
+            w = 1.0 if nrm > r_comfort else 0.0
+            sc = r_comfort / max(nrm, 1e-12) if w > 0.0 else 1.0
+            e0[2 * i] = S0[i, 0] - sb0 * sc
+            e0[2 * i + 1] = S0[i, 1] - sb1 * sc
+        w2[2 * i] = w * q_weight
+        w2[2 * i + 1] = w * q_weight
+    for a in range(nu):
+        acc_c = 0.0
+        for r in range(2 * Np):
+            acc_c += Gamma[r, a] * w2[r] * e0[r]
+        c[a] += 2.0 * acc_c
+        for b in range(a, nu):
+            acc = 0.0
+            for r in range(2 * Np):
+                acc += Gamma[r, a] * (Gamma[r, b] * w2[r])
+            P[a, b] += 2.0 * acc
+            if b != a:
+                P[b, a] += 2.0 * acc
+    if rcm0 >= 0 and H.shape[0] > 0:
+        for j in range(Nc):
+            for a in range(n):
+                c[j * n + a] += c_sum[j] * (2.0 * g[a])
+                for l in range(Nc):
+                    cjl = CtC[j, l]
+                    for b in range(n):
+                        P[j * n + a, l * n + b] += cjl * (2.0 * H[a, b])
+    # Rows: bounds of the constant rows, then the variable blocks from the template.
+    for i in range(Np):
+        for kk in range(n):
+            lo[i * n + kk] = q_min[kk] - q0[kk]
+            hi[i * n + kk] = q_max[kk] - q0[kk]
+    for kk in range(n):
+        lo[mj + kk] = u_prev[kk] - d0[kk]
+        hi[mj + kk] = u_prev[kk] + d0[kk]
+    for i in range(Nc - 1):
+        for kk in range(n):
+            lo[mj + n + i * n + kk] = -d_acc[kk]
+            hi[mj + n + i * n + kk] = d_acc[kk]
+    for r in range(mf, m):
+        lo[r] = -np.inf
+        for a in range(nx):
+            A[r, a] = tmpl[r - mf, a]
+    if cbf0 >= 0:
+        g_prev = s0[0] * s0[0] + s0[1] * s0[1]
+        r_prev = r_fov
+        if use_gp:
+            r_prev = max(r_fov - beta * sigma[0], rho_min * r_fov)
+        for i in range(Np):
+            sb0, sb1 = s_bar[i + 1, 0], s_bar[i + 1, 1]
+            row = cbf0 + i
+            for j in range(Nc):
+                c2 = 2.0 * dtC[i, j]
+                cp = 2.0 * dtC[i - 1, j] if i > 0 else 0.0
+                for kk in range(n):
+                    lin_i = c2 * (sb0 * J[0, kk] + sb1 * J[1, kk])
+                    if i > 0:
+                        sp0, sp1 = s_bar[i, 0], s_bar[i, 1]
+                        lin_p = cp * (sp0 * J[0, kk] + sp1 * J[1, kk])
+                        A[row, j * n + kk] = lin_i - k_cbf * lin_p
+                    else:
+                        A[row, j * n + kk] = lin_i
+            const = 2.0 * (sb0 * S0[i, 0] + sb1 * S0[i, 1]) - (sb0 * sb0 + sb1 * sb1)
+            rho = r_fov
+            if use_gp:
+                rho = max(r_fov - beta * sigma[i + 1], rho_min * r_fov)
+            hi[row] = rho * rho - k_cbf * (r_prev * r_prev) - const + k_cbf * g_prev
+            g_prev = const
+            r_prev = rho
+    if ch0 >= 0:
+        for i in range(Np):
+            sb0, sb1 = s_bar[i + 1, 0], s_bar[i + 1, 1]
+            nrm = math.sqrt(sb0 * sb0 + sb1 * sb1)
+            den = max(nrm, 1e-12)
+            n0, n1 = sb0 / den, sb1 / den
+            row = ch0 + i
+            for j in range(Nc):
+                cij = dtC[i, j]
+                for kk in range(n):
+                    A[row, j * n + kk] = cij * (n0 * J[0, kk] + n1 * J[1, kk])
+            b = r_fov - kappa_s * sigma[i + 1] - (n0 * S0[i, 0] + n1 * S0[i, 1])
+            hi[row] = b if nrm > 1e-6 else np.inf
+    if rcm0 >= 0:
+        per = N_ext.shape[0]
+        G = np.empty((per, n))
+        b0 = np.empty(per)
+        for r in range(per):
+            for kk in range(n):
+                G[r, kk] = (N_ext[r, 0] * J_mm[0, kk] + N_ext[r, 1] * J_mm[1, kk]
+                            + N_ext[r, 2] * Jd_mm[kk])
+            b0[r] = b_const[r] - (N_ext[r, 0] * e0_mm[0] + N_ext[r, 1] * e0_mm[1]
+                                  + N_ext[r, 2] * d0_mm)
+        for sidx in range(Ci.shape[0]):
+            for r in range(per):
+                row = rcm0 + sidx * per + r
+                for j in range(Nc):
+                    cij = Ci[sidx, j]
+                    for kk in range(n):
+                        A[row, j * n + kk] = cij * G[r, kk]
+                hi[row] = b0[r]
+    if scale:
+        dmax = P[0, 0]
+        for a in range(1, nu):
+            dmax = max(dmax, P[a, a])
+        s_cost = 1.0 / max(dmax, 1e-12)
+        for a in range(nx):
+            c[a] *= s_cost
+            for b in range(nx):
+                P[a, b] *= s_cost
+        for r in range(mf, m):
+            ss = 0.0
+            for a in range(nx):
+                ss += A[r, a] * A[r, a]
+            nb = math.sqrt(ss)
+            if nb < 1e-12:
+                nb = 1.0
+            norms[r] = nb
+            inv = 1.0 / nb
+            for a in range(nx):
+                A[r, a] *= inv
+            lo[r] *= inv
+            hi[r] *= inv
+        for r in range(mf):
+            lo[r] *= inv_fixed[r]
+            hi[r] *= inv_fixed[r]
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel, with the argument types of the
-    cycle; a no-op without numba."""
+    cycle (C-ordered writeable float64 arrays, Python ints, bools and floats; a call with other
+    types compiles again, which tests/accel guards against); a no-op without numba."""
     global _warmed
     if not _enabled or _warmed:
         return
@@ -241,8 +422,8 @@ def warm() -> None:
     dh_jacobian(F4, np.zeros(3), pr, True, np.empty((6, 2)))
     idx = np.zeros(1, dtype=np.int64)
     none = np.zeros(0, dtype=np.int64)
-    chol = np.asfortranarray(np.eye(2))
-    alpha = np.asfortranarray(np.zeros((2, 2)))
+    chol = np.eye(2)
+    alpha = np.zeros((2, 2))
     for lin in (idx, none):
         args = (np.zeros((1, 2)), np.ones(2), lin, np.ones(lin.shape[0]), np.zeros((2, 2)),
                 np.zeros((2, lin.shape[0])), 1.0, alpha, chol, none)
@@ -250,7 +431,24 @@ def warm() -> None:
         for real in (np.zeros((1, 2)), np.zeros((0, 2))):
             gp_horizon(*args, np.zeros((1, 2)), real, 0.5, 0.5, np.eye(2), 0.01, 1e-4,
                        np.empty((1, 2)), np.empty(1), np.empty(2))
+    # qp_build on a one-joint, one-step problem with only the constant rows (every array
+    # C-ordered and writeable: the callers pass them so, lapctl.vpc.lean).
+    z = np.zeros
+    qp_build(1, 1, 2, -1, -1, -1, False, True, True, 0.01, 1.0, 0.1, 0.9, 1.0, 0.5, 0.3, 1.0,
+             z((1, 1)), z((1, 1)), z(1), z(1), z(1), z(1), np.ones(2), z((0, 1)),
+             z(2), z((2, 1)), z(2), z((1, 2)), z(2), z((2, 2)), z(1), z(1), z(1),
+             z((0, 0)), z(0), z((0, 0)), z((0, 0)), z(0), z(0), z((0, 3)), z((0, 0)), z(0), z(0),
+             0.0, z((1, 1)), z(1), z((2, 1)), z(2), z(2), z((1, 2)), z((2, 1)), z(2))
 
 
-__all__ = ["AVAILABLE", "dh_frames", "dh_jacobian", "enabled", "gp_horizon", "gp_predict",
-           "set_enabled", "warm"]
+def carr(a: Any) -> Array:
+    """``a`` as a writeable C-ordered float64 array (itself when it is one): the one layout the
+    kernels are compiled for."""
+    if (type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous
+            and a.flags.writeable):
+        return a
+    return np.array(a, dtype=np.float64, order="C")
+
+
+__all__ = ["AVAILABLE", "carr", "dh_frames", "dh_jacobian", "enabled", "gp_horizon", "gp_predict",
+           "qp_build", "set_enabled", "warm"]

@@ -297,6 +297,8 @@ class ResidualGP:
         self._head = 0  # next window slot to write, relative to n_off
         self._chol = np.empty((0, 0), order="F")  # lower Cholesky factor of Lambda
         self._alpha = np.empty((0, N_OUTPUTS), order="F")  # Lambda^-1 Y
+        self._chol_c = self._chol
+        self._alpha_c = self._alpha
         self._dirty = True
 
     # ------------------------------------------------------------------ data
@@ -440,9 +442,9 @@ class ResidualGP:
         if accel.enabled():
             mean_c = np.empty((m, N_OUTPUTS))
             var_c = np.empty(m)
-            accel.gp_predict(np.ascontiguousarray(zs), self._inv_ls, self._lin, self._inv_u0,
-                             self._Zsc[:n], self._Zlin[:n], self.signal_variance, self._alpha,
-                             self._chol, self._mean_idx, mean_c, var_c)
+            accel.gp_predict(accel.carr(zs), self._inv_ls, self._lin, self._inv_u0,
+                             self._Zsc[:n], self._Zlin[:n], self.signal_variance,
+                             self._alpha_c, self._chol_c, self._mean_idx, mean_c, var_c)
             return mean_c, var_c
         ks = self._kernel(zs * self._inv_ls, zlin, n)
         mean = ks @ self._alpha
@@ -463,7 +465,7 @@ class ResidualGP:
     ) -> tuple[Array, Array, Array]:
         """:func:`lapctl.gp.horizon.gp_horizon` in one compiled kernel (:mod:`lapctl.accel`,
         numba installed and the GP has data): ``(mu (m, 2), var (m,), sigma (m + 1,))``."""
-        zs = np.ascontiguousarray(Zs, dtype=float)
+        zs = accel.carr(Zs)
         if zs.ndim != 2 or zs.shape[1] != self.n_inputs:
             raise LapctlError(f"predict needs Zs (m, {self.n_inputs}), got {zs.shape}")
         if not np.isfinite(zs).all():
@@ -474,11 +476,11 @@ class ResidualGP:
         mean = np.empty((m, N_OUTPUTS))
         var = np.empty(m)
         sigma = np.empty(m + 1)
-        real = _NO_ROWS if realized_vel is None else np.ascontiguousarray(realized_vel, dtype=float)
+        real = _NO_ROWS if realized_vel is None else accel.carr(realized_vel)
         accel.gp_horizon(zs, self._inv_ls, self._lin, self._inv_u0, self._Zsc[:n],
-                         self._Zlin[:n], self.signal_variance, self._alpha, self._chol,
-                         self._mean_idx, np.ascontiguousarray(nominal_vel, dtype=float), real,
-                         max_ratio, min_confidence, np.ascontiguousarray(Sigma0, dtype=float),
+                         self._Zlin[:n], self.signal_variance, self._alpha_c, self._chol_c,
+                         self._mean_idx, accel.carr(nominal_vel), real,
+                         max_ratio, min_confidence, accel.carr(Sigma0),
                          dt_s, process_noise_variance, mean, var, sigma)
         return mean, var, sigma
 
@@ -541,4 +543,7 @@ class ResidualGP:
             raise LapctlError(f"GP: Cholesky solve failed (LAPACK info {info})")
         self._chol = chol
         self._alpha = alpha
+        # C-ordered copies for the compiled kernels (one layout: one compile, at warm-up).
+        self._chol_c = np.ascontiguousarray(chol)
+        self._alpha_c = np.ascontiguousarray(alpha)
         self._dirty = False

@@ -86,9 +86,10 @@ class DHArm:
         """``[T_0, T_1, ..., T_n]`` (n + 1, 4, 4): base (identity), then each link frame in ``base``."""
         F = np.empty((self.n + 1, 4, 4))
         if accel.enabled():
-            accel.dh_frames(self.a_m, self.d_m, self.alpha_rad, self.theta_offset_rad,
+            c = accel.carr
+            accel.dh_frames(c(self.a_m), c(self.d_m), c(self.alpha_rad), c(self.theta_offset_rad),
                             self.prismatic, self.convention == "standard",
-                            np.ascontiguousarray(q, dtype=float), F)
+                            accel.carr(q), F)
             return F
         links = self.link_transforms(q)
         F[0] = np.eye(4)
@@ -112,7 +113,7 @@ class DHArm:
     def _jacobian_from_frames(self, frames: Array, p: Array) -> Array:
         if accel.enabled():
             J = np.empty((6, self.n))
-            accel.dh_jacobian(frames, np.ascontiguousarray(p, dtype=float), self.prismatic,
+            accel.dh_jacobian(accel.carr(frames), accel.carr(p), self.prismatic,
                               self.convention == "standard", J)
             return J
         # Standard DH: joint i moves about z of frame i-1; modified: about z of frame i.

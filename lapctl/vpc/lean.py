@@ -14,9 +14,12 @@ fill their blocks with the reference functions, into the same arrays.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl import accel
 from lapctl.vpc import constraints as cons
 from lapctl.vpc.build import structure
 from lapctl.vpc.prediction import input_map
@@ -110,9 +113,27 @@ class QpBuilder:
         self._g_prev = np.empty(Np)
         self._dtC3 = (p.dt_s * st.C)[:, :, None]
         self._2dtC3 = 2.0 * self._dtC3
+        # The compiled kernel (lapctl.accel.qp_build) covers comfort / center tracking with the
+        # linearized circle CBF, the chance rows and the RCM rows; the rest stays on this path.
+        self._compiled_case = (pre.tracking in ("comfort", "center") and p.n_tips == 0
+                               and not (pre.cbf and p.cbf_form == "polygon"))
+        c = accel.carr
+        self._dtC = c(p.dt_s * st.C)
+        self._qdd = c(p.qdd_max_rad_s2)
+        self._d_acc = c(self._d[0])
+        self._d0_arr = c(np.broadcast_to(self._d0, (n,)))
+        self._k_const = (c(st.P_const), c(st.c_const), c(p.q_min_rad), c(p.q_max_rad),
+                         self._d_acc, c(self._inv_fixed), c(self._tmpl))
+        self._rcm_const = (() if self._rcm is None else
+                           (c(self._rcm.Ci), c(self._rcm.CtC), c(self._rcm.c_sum),
+                            c(self._rcm.b_const), c(_N_EXT)))
+        e1, e2 = np.zeros(0), np.zeros((0, 0))
+        self._no_rcm = (e2, e1, e2, e2, e1, e1, np.zeros((0, 3)), e2, e1, e1, 0.0)
 
     def build(self, x: VpcInputs) -> QP:
         """The QP of inputs ``x`` (the builder's arrays; valid until the next call)."""
+        if self._compiled_case and accel.enabled():
+            return self._build_compiled(x)
         p, st = self.p, self._st
         Np, n, nu = p.Np, p.n, p.nu
         pre = p.preset
@@ -251,3 +272,43 @@ class QpBuilder:
             hi[:mf] *= inv_f
         return QP(P=P, c=c, A=A, l=lo, u=hi, lb=st.lb, ub=st.ub, S0=S0, Gamma=Gamma,
                   rows=dict(rows))
+
+    def _build_compiled(self, x: VpcInputs) -> QP:
+        """:meth:`build` in one compiled kernel (:func:`lapctl.accel.qp_build`)."""
+        p, st = self.p, self._st
+        pre = p.preset
+        rows = self.rows
+        rst = self._rcm
+        if rst is not None:
+            lin = x.rcm
+            assert p.rcm is not None
+            if lin is None:
+                raise ValueError("rcm_rows needs VpcParams.rcm and VpcInputs.rcm")
+            if p.rcm.weight > 0.0 or p.rcm.insertion_weight > 0.0:
+                H, g = rcm_cost_factors(p.rcm, lin)
+            else:
+                H, g = self._no_rcm[0], self._no_rcm[1]
+            c = accel.carr
+            rcm: tuple[Any, ...] = (
+                c(H), c(g), *self._rcm_const, c(lin.J_mm), c(lin.Jd_mm), c(lin.e0_mm),
+                float(lin.d0_mm))
+            rcm0 = rows["rcm"].start
+        else:
+            rcm, rcm0 = self._no_rcm, -1
+        d0 = self._d0_arr if x.loop_dt_s is None else self._qdd * x.loop_dt_s
+        c = accel.carr
+        accel.qp_build(  # type: ignore[call-arg]
+            p.n, self._m_joint, self._m_fixed,
+            rows["cbf"].start if "cbf" in rows else -1,
+            rows["chance"].start if "chance" in rows else -1, rcm0,
+            pre.tracking == "center", bool(pre.gp), self.scale, float(p.dt_s),
+            float(p.q_weight), float(p.r_comfort), 1.0 - float(p.alpha), float(p.beta),
+            float(p.rho_min_fraction), float(p.r_fov), float(p.kappa_s), self._dtC,
+            *self._k_const,
+            c(x.s0), c(x.J), c(x.drift), c(x.mu) if pre.gp else self._zero_mu,
+            c(x.sigma) if x.sigma is not None else self._zero_sigma, c(x.s_bar), c(x.q0),
+            c(x.u_prev), c(d0),
+            *rcm,
+            self.P, self.c, self.A, self.lo, self.hi, self.S0, self.Gamma, self._norms)
+        return QP(P=self.P, c=self.c, A=self.A, l=self.lo, u=self.hi, lb=st.lb, ub=st.ub,
+                  S0=self.S0, Gamma=self.Gamma, rows=dict(rows))

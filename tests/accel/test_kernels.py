@@ -120,3 +120,29 @@ def test_fused_gp_horizon_equals_numpy(prior_mean: str) -> None:
         gated += int(np.any(1.0 - var / gp.prior_variance(Z) < 0.5))
         capped += int(np.any(np.linalg.norm(got[0], axis=1) < np.linalg.norm(mu_raw, axis=1) - 1e-12))
     assert gated > 0 and capped > 0
+
+
+def test_no_kernel_compiles_in_the_loop() -> None:
+    # After warm(), closed loops of every preset, with and without the trocar, and a lockstep
+    # eval run call the kernels only with the types warm() compiled: a new signature would be a
+    # compile (seconds) inside a tick.
+    from lapctl.bench import cycle as cyc
+    from lapctl.eval.runner import evaluate
+    from lapctl.sim.scenario import load_scenario, load_scenario_config, scenario_with
+    from tests.vpc.problems import default_cfg, no_trocar_cfg
+
+    accel.set_enabled(True)
+    accel.warm()
+    kernels = [accel.dh_frames, accel.dh_jacobian, accel.gp_predict, accel.gp_horizon,
+               accel.qp_build]
+    before = [len(k.signatures) for k in kernels]  # type: ignore[attr-defined]
+    for cfg in (default_cfg(), no_trocar_cfg()):
+        for preset in ("classical", "fully_tracking", "visionsafe", "visionsafe_enhanced"):
+            run = cyc.make_run(cfg, preset, "daqp", cyc.gp_offline_set(cfg), None, seed=1,
+                               record=False)
+            run.run(40)
+    scn = scenario_with(load_scenario("paper-sim"), duration_s=0.5)
+    evaluate(load_scenario_config(scn), scn, ["visionsafe_enhanced"], [0], jobs=1)
+    after = [len(k.signatures) for k in kernels]  # type: ignore[attr-defined]
+    assert after == before, [k.py_func.__name__ for k, a, b in zip(kernels, after, before,  # type: ignore[attr-defined]
+                                                                   strict=True) if a != b]

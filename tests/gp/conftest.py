@@ -1,21 +1,5 @@
-"""Every test here runs twice: with the compiled kernels of lapctl.accel (where numba is
-installed) and on the numpy path, so both meet the oracles (finite differences, scikit-learn)."""
+"""Every test here runs on both kernel paths (tests/accel/paths.py): compiled and numpy."""
 
-from __future__ import annotations
+from tests.accel.paths import kernel_path
 
-from collections.abc import Iterator
-
-import pytest
-
-from lapctl import accel
-
-
-@pytest.fixture(autouse=True, params=["compiled", "numpy"])
-def kernel_path(request: pytest.FixtureRequest) -> Iterator[str]:
-    if request.param == "compiled" and not accel.AVAILABLE:
-        pytest.skip("numba is not installed")
-    old = accel.set_enabled(request.param == "compiled")
-    try:
-        yield str(request.param)
-    finally:
-        accel.set_enabled(old)
+__all__ = ["kernel_path"]

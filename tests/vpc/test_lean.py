@@ -1,5 +1,6 @@
 """The one-pass builder (lapctl.vpc.lean.QpBuilder) gives the reference build_qp's QP, and the
-controller's QP is that QP; the second-solver check runs on the builder's QP."""
+controller's QP is that QP; the second-solver check runs on the builder's QP. Each test runs
+with the compiled build kernel (lapctl.accel.qp_build, where numba is installed) and without."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 from lapctl.controller.controller import Controller
 from lapctl.vpc import QP, build_qp, make_workspace
 from lapctl.vpc.lean import QpBuilder
+from tests.accel.paths import kernel_path  # noqa: F401  (every test on both kernel paths)
 from tests.vpc.problems import default_cfg, make_params, no_trocar_cfg, random_inputs
 from tests.vpc.test_tip_barrier import tip_inputs, with_tips
 
