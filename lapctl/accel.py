@@ -9,7 +9,8 @@ numba compiles a kernel on its first call and caches the machine code on disk (`
 writable), so a later process loads it in milliseconds. :func:`warm` calls every kernel once,
 which the controller does at construction, never inside the loop.
 
-``LAPCTL_NUMBA=0`` in the environment, or :func:`set_enabled` (False), selects the numpy path.
+``LAPCTL_NUMBA=0`` in the environment (numba is then not imported), or :func:`set_enabled`
+(False), selects the numpy path.
 """
 
 from __future__ import annotations
@@ -25,17 +26,18 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 F = TypeVar("F", bound=Callable[..., Any])
 
-numba: Any
-try:  # pragma: no cover - which branch runs depends on the install
-    import numba
-
-    AVAILABLE = True
-except ImportError:  # pragma: no cover
-    numba = None
-    AVAILABLE = False
+_OFF = os.environ.get("LAPCTL_NUMBA", "1").strip().lower() in ("0", "false", "no")
+numba: Any = None
+if not _OFF:  # switched off: numba is not even imported (its runtime is about 50 MB of RSS)
+    try:  # pragma: no cover - which branch runs depends on the install
+        import numba
+    except ImportError:  # pragma: no cover
+        numba = None
+#: numba is installed and not switched off by ``LAPCTL_NUMBA=0``.
+AVAILABLE = numba is not None
 
 _warmed = False
-_enabled = AVAILABLE and os.environ.get("LAPCTL_NUMBA", "1").strip() not in ("0", "false", "no")
+_enabled = AVAILABLE
 
 
 def enabled() -> bool:

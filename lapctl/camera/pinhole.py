@@ -36,6 +36,10 @@ class PinholeCamera:
     def project(self, p_in_camera_m: Array) -> Array:
         """Pixel ``(u, v)`` of a point in ``camera`` [m], shape (2,) (or (N, 2) for (N, 3))."""
         p = np.asarray(p_in_camera_m, dtype=float)
+        if p.ndim == 1:  # one point: the same numbers without the array machinery of stack
+            z = float(p[2])
+            return np.array([self.u0_px + self.fx_px * (float(p[0]) / z),
+                             self.v0_px + self.fy_px * (float(p[1]) / z)])
         x = p[..., 0] / p[..., 2]
         y = p[..., 1] / p[..., 2]
         return np.stack([self.u0_px + self.fx_px * x, self.v0_px + self.fy_px * y], axis=-1)

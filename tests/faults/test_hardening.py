@@ -300,7 +300,11 @@ def test_large_payloads_from_many_sessions_leave_memory_bounded(bench: Bench) ->
     time.sleep(1.0)
     rss = _rss_mb(bench.proc.pid)
     print(f"RSS {rss0:.0f} MB -> {rss:.0f} MB after {rep['sent']} x 1 MB from 40 sessions")
-    assert rss < 250.0
+    from lapctl import accel
+
+    # The compiled kernels' runtime (numba, LLVM, the loaded kernels) is about 110 MB of the
+    # daemon's baseline (docs/performance.md, "Compiled kernels"); the growth bound is the same.
+    assert rss < 250.0 + (110.0 if accel.AVAILABLE else 0.0)
     assert rss - rss0 < 40.0
     assert bench.alive()
     bench.ensure_active()
