@@ -1,20 +1,22 @@
-"""Optional compiled kernels of the cycle (numba, ``pip install '.[fast]'``).
+"""Compiled kernels of the cycle (numba).
 
 Each kernel here is a loop version of a numpy expression elsewhere (named in its docstring);
 the numpy code stays the reference and the path taken without numba, and the tests compare the
-two (``tests/test_accel.py``). Kept only where it was measured to pay (docs/performance.md).
+two (``tests/accel``). Kept only where it was measured to pay (docs/performance.md).
 
-numba compiles a kernel on its first call and caches the machine code on disk (``cache=True``:
-``__pycache__`` beside this file, or numba's per-user cache directory when that is not
-writable), so a later process loads it in milliseconds. :func:`warm` calls every kernel once,
-which the controller does at construction, never inside the loop.
+Nothing is compiled, and numba is not imported, until :func:`warm` (the controller calls it at
+construction, never inside the loop): a process that never builds a controller (``lapctl
+ctl``, ``config check``) pays neither numba's import nor its memory. :func:`warm` compiles
+each kernel, or loads it from numba's disk cache (``cache=True``: ``__pycache__`` beside this
+file, or numba's per-user cache directory when that is not writable), and from then on
+:func:`enabled` is True and the callers take the kernels.
 
-``LAPCTL_NUMBA=0`` in the environment (numba is then not imported), or :func:`set_enabled`
-(False), selects the numpy path.
+``LAPCTL_NUMBA=0`` in the environment, or :func:`set_enabled` (False), selects the numpy path.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from collections.abc import Callable
@@ -27,38 +29,47 @@ Array = NDArray[np.float64]
 F = TypeVar("F", bound=Callable[..., Any])
 
 _OFF = os.environ.get("LAPCTL_NUMBA", "1").strip().lower() in ("0", "false", "no")
-numba: Any = None
-if not _OFF:  # switched off: numba is not even imported (its runtime is about 50 MB of RSS)
-    try:  # pragma: no cover - which branch runs depends on the install
-        import numba
-    except ImportError:  # pragma: no cover
-        numba = None
 #: numba is installed and not switched off by ``LAPCTL_NUMBA=0``.
-AVAILABLE = numba is not None
+AVAILABLE = not _OFF and importlib.util.find_spec("numba") is not None
 
-_warmed = False
-_enabled = AVAILABLE
+_KERNELS: list[str] = []  # in definition order: a kernel that calls another comes after it
+_compiled = False
+_want = True  # set_enabled's choice
+_enabled = False  # _want and _compiled (a plain global: read every call)
 
 
 def enabled() -> bool:
-    """True when the compiled kernels are used (numba installed and not switched off)."""
+    """True when the compiled kernels are in use (after :func:`warm`, not switched off)."""
     return _enabled
 
 
 def set_enabled(flag: bool) -> bool:
-    """Use the compiled kernels (True, where numba is installed) or the numpy path; returns the
-    previous setting. For measurements and tests that compare both in one process."""
-    global _enabled
-    old = _enabled
-    _enabled = bool(flag) and AVAILABLE
+    """Use the compiled kernels (True: compiles them now where numba is installed) or the
+    numpy path; returns the previous choice. For measurements and tests that compare both."""
+    global _want, _enabled
+    old = _want
+    _want = bool(flag)
+    if _want and AVAILABLE and not _compiled:
+        _compile_and_warm()
+    _enabled = _want and _compiled
     return old
 
 
 def _jit(fn: F) -> F:
-    if numba is None:  # pragma: no cover
-        return fn
+    """Register ``fn`` as a kernel (compiled by :func:`_compile`)."""
+    _KERNELS.append(fn.__name__)
+    return fn
+
+
+def _compile() -> None:
+    global _compiled
+    import numba
+
     jit: Any = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
-    return jit(fn)
+    g = globals()
+    for name in _KERNELS:
+        g[name] = jit(g[name])
+    _compiled = True
 
 
 @_jit
@@ -410,13 +421,19 @@ def qp_build(
 
 
 def warm() -> None:
-    """Compile (or load from the disk cache) every kernel, with the argument types of the
-    cycle (C-ordered writeable float64 arrays, Python ints, bools and floats; a call with other
-    types compiles again, which tests/accel guards against); a no-op without numba."""
-    global _warmed
-    if not _enabled or _warmed:
-        return
-    _warmed = True
+    """Compile (or load from the disk cache) every kernel, once per process, unless switched
+    off; then :func:`enabled` is True. A no-op without numba or with ``LAPCTL_NUMBA=0``."""
+    global _enabled
+    if _want and AVAILABLE and not _compiled:
+        _compile_and_warm()
+    _enabled = _want and _compiled
+
+
+def _compile_and_warm() -> None:
+    """Compile every kernel and call it once with the argument types of the cycle (C-ordered
+    writeable float64 arrays, Python ints, bools and floats; a call with other types would
+    compile again, which tests/accel guards against)."""
+    _compile()
     F4 = np.empty((3, 4, 4))
     pr = np.zeros(2, dtype=np.bool_)
     z2 = np.zeros(2)

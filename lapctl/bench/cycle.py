@@ -299,6 +299,7 @@ def lean_vs_reference(
     - ``lean`` / ``reference``: cycles back to back (as every other bench loop runs them);
       ``lean`` with the compiled kernels of :mod:`lapctl.accel` where numba is installed,
       ``lean_numpy`` the same path without them, ``reference`` the reference path in numpy;
+      ``lean_numpy_paced`` the numpy lean path paced as ``lean_paced``;
     - ``lean_paced``: the lean path with a sleep to the next ``1 / loop.rate_hz`` deadline after
       each cycle, as the daemon runs it (the caches and the CPU go cold between ticks: the
       daemon's overhead, docs/performance.md "Daemon overhead").
@@ -313,7 +314,7 @@ def lean_vs_reference(
     from lapctl import accel
 
     compiled = accel.enabled()
-    variants = ("lean", "lean_numpy", "reference", "lean_paced")
+    variants = ("lean", "lean_numpy", "reference", "lean_paced", "lean_numpy_paced")
     done = 0
     while done < n_cycles:
         m = min(chunk, n_cycles - done)
@@ -321,7 +322,7 @@ def lean_vs_reference(
             run.ctl.set_lean(v != "reference")
             accel.set_enabled(compiled and v in ("lean", "lean_paced"))
             run.samples = {}
-            if v == "lean_paced":
+            if v.endswith("_paced"):
                 for _ in range(m):
                     t0 = time.perf_counter()
                     run.run(1)
@@ -348,6 +349,7 @@ def lean_vs_reference(
 
     out["cycle_p50_ratio_reference_over_lean"] = ratio("reference", "lean")
     out["cycle_p50_ratio_numpy_over_compiled"] = ratio("lean_numpy", "lean")
+    out["cycle_p50_ratio_numpy_over_compiled_paced"] = ratio("lean_numpy_paced", "lean_paced")
     out["compiled_kernels"] = compiled
     out["cycle_p50_ratio_paced_over_back_to_back"] = ratio("lean_paced", "lean")
     out["preset"] = preset

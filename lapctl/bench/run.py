@@ -42,7 +42,7 @@ class BenchOptions:
         n = len(cyc.PRESETS)
         cyc_steps = n * 2 * self.cycles + n * (len(cyc.SOLVERS) - 2) * self.ref_cycles
         cyc_steps += 4 * self.cycles  # rcm_overhead: 2 presets x with / without the trocar
-        cyc_steps += 4 * self.cycles  # lean_vs_reference: lean, lean numpy, reference, paced
+        cyc_steps += 5 * self.cycles  # lean_vs_reference: lean, lean numpy, reference, 2 paced
         return cyc_steps + len(self.rates_hz) + 3 * self.e2e_frames + 3
 
 
@@ -123,6 +123,7 @@ def run_bench(cfg: LapctlConfig, opts: BenchOptions,
         "eval_speed": eval_speed,
         "issue16": issue16_table(cycle_us, lean, dmn, e2e_kp, e2e_clock, e2e_frame, best,
                                  eval_speed, cfg),
+        "issue16_anchors": issue16_anchors(cycle_us, solvers, dmn),
         "rss_mb": round(rss_mb(), 1),
         "peak_rss_mb": round(peak_rss_mb(), 1),
         "machine": info,
@@ -198,3 +199,32 @@ def issue16_table(cycle_us: dict[str, Any], lean: dict[str, Any], dmn: dict[str,
         r["met"] = None if v is None else bool(v <= t if le else v >= t)
         r["target"] = ("<= " if le else ">= ") + f"{t:g}"
     return rows
+
+
+def issue16_anchors(cycle_us: dict[str, Any], solvers: dict[str, Any],
+                    dmn: dict[str, Any]) -> dict[str, Any]:
+    """Issue 16's anchors beside this run's figures: the published ones (AutoCam, acados NMPC;
+    not measured here) and, measured in this run on the visionsafe_enhanced QPs, the native
+    DAQP solve alone (warm workspace), DAQP and OSQP through ``qpsolvers.solve_qp`` with its
+    defaults (OSQP's distance from DAQP's ``u_0`` included), the controller cycle and the
+    daemon's whole cycle [us]."""
+    sv = solvers.get("visionsafe_enhanced", {})
+    ws = sv.get("workspace", {}).get("daqp", {})
+    qd = sv.get("qpsolvers_default", {})
+    d = (dmn.get("daemon") or {}).get("cycle_us", {})
+    c = cycle_us.get("visionsafe_enhanced", {}).get("daqp", {})
+
+    def solve(x: dict[str, Any]) -> dict[str, Any]:
+        st = x.get("solve_us", {})
+        return {"p50": st.get("p50"), "p99": st.get("p99"),
+                "max_abs_diff_u0_rad_s": x.get("max_abs_diff_u0_rad_s")}
+
+    return {
+        "published": {"autocam_dvrk_python_ros_ms_per_loop": {"mean": 6.8, "std": 12.8},
+                      "acados_nmpc_from_python_ms": 2.0},
+        "daqp_native_solve_us": solve(ws),
+        "qpsolvers_daqp_default_us": solve(qd.get("daqp", {})),
+        "qpsolvers_osqp_default_us": solve(qd.get("osqp", {})),
+        "controller_cycle_us": {"p50": c.get("p50"), "p99": c.get("p99")},
+        "daemon_whole_cycle_us": {"p50": d.get("p50"), "p99": d.get("p99")},
+    }

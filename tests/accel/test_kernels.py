@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(not accel.AVAILABLE, reason="numba is not instal
 
 @pytest.fixture(autouse=True)
 def _restore() -> Iterator[None]:
-    old = accel.enabled()
+    old = accel.set_enabled(True)
     yield
     accel.set_enabled(old)
 
@@ -90,10 +90,16 @@ def test_switch_and_environment() -> None:
     assert not accel.enabled()
     accel.set_enabled(True)
     assert accel.enabled()
-    code = "from lapctl import accel; print(accel.enabled())"
-    out = subprocess.run([sys.executable, "-c", code], env={"LAPCTL_NUMBA": "0", "PATH": ""},
+    code = ("import sys; from lapctl import accel; from lapctl.kinematics.dh import DHArm; "
+            "a = [accel.enabled(), 'numba' in sys.modules]; accel.warm(); "
+            "print(a + [accel.enabled(), 'numba' in sys.modules])")
+    off = subprocess.run([sys.executable, "-c", code], env={"LAPCTL_NUMBA": "0", "PATH": ""},
                          capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert off.stdout.strip() == "[False, False, False, False]"
+    # Nothing imported or compiled before warm() (a process without a controller pays nothing).
+    on = subprocess.run([sys.executable, "-c", code], env={"PATH": ""},
+                        capture_output=True, text=True, check=True)
+    assert on.stdout.strip() == "[False, False, True, True]"
 
 
 @pytest.mark.parametrize("prior_mean", ["zero", "lag"])

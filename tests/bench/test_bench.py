@@ -53,10 +53,14 @@ def test_quick_json_has_every_required_key_with_finite_numbers() -> None:
     for row in table.values():
         assert _finite(row["value"]) and row["met"] in (True, False)
         assert row["target"].startswith(("<= ", ">= "))
+    anc = res["issue16_anchors"]
+    assert anc["daqp_native_solve_us"]["p50"] > 0.0
+    assert anc["qpsolvers_osqp_default_us"]["p50"] > 0.0
+    assert anc["controller_cycle_us"]["p50"] == daqp["p50"]
     fa = res["e2e_latency_us"]["frame_aligned"]
     assert fa["samples"] > 0 and fa["frame_started_share"] > 0.0
     lean = res["lean_vs_reference"]
-    for v in ("lean", "reference", "lean_paced"):
+    for v in ("lean", "lean_numpy", "reference", "lean_paced", "lean_numpy_paced"):
         assert lean[v]["cycle"]["p50"] > 0.0
     sp = res["eval_speed"]
     assert sp["real_time_factor"] > 0.0 and sp["s_per_simulated_min"] > 0.0
