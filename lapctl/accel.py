@@ -4,12 +4,12 @@ Each kernel here is a loop version of a numpy expression elsewhere (named in its
 the numpy code stays the reference and the path taken without numba, and the tests compare the
 two (``tests/accel``). Kept only where it was measured to pay (docs/performance.md).
 
-Nothing is compiled, and numba is not imported, until :func:`warm` (the controller calls it at
-construction, never inside the loop): a process that never builds a controller (``lapctl
-ctl``, ``config check``) pays neither numba's import nor its memory. :func:`warm` compiles
-each kernel, or loads it from numba's disk cache (``cache=True``: ``__pycache__`` beside this
-file, or numba's per-user cache directory when that is not writable), and from then on
-:func:`enabled` is True and the callers take the kernels.
+Nothing is compiled, and numba is not imported, until :func:`warm` or the first
+:func:`enabled` (the controller calls :func:`warm` at construction, never inside the loop): a
+process that never reaches a kernel (``lapctl ctl``, ``config check``) pays neither numba's
+import nor its memory. :func:`warm` compiles each kernel, or loads it from numba's disk cache
+(``cache=True``: ``__pycache__`` beside this file, or numba's per-user cache directory when
+that is not writable), and from then on the callers take the kernels.
 
 ``LAPCTL_NUMBA=0`` in the environment, or :func:`set_enabled` (False), selects the numpy path.
 """
@@ -39,7 +39,13 @@ _enabled = False  # _want and _compiled (a plain global: read every call)
 
 
 def enabled() -> bool:
-    """True when the compiled kernels are in use (after :func:`warm`, not switched off)."""
+    """True when the compiled kernels are in use: numba installed and not switched off. The
+    first call compiles them (:func:`warm`), so every kernel-eligible call of a process takes
+    the same path whatever ran before (the evaluation's results do not depend on the order)."""
+    if _enabled:
+        return True
+    if _want and AVAILABLE and not _compiled:
+        warm()
     return _enabled
 
 
@@ -259,7 +265,8 @@ def qp_build(
 ) -> None:
     """``lapctl.vpc.lean.QpBuilder.build`` for comfort / center tracking with the linearized
     circle CBF (``cbf0 < 0``: none), the chance rows (``ch0 < 0``: none) and the RCM rows
-    (``rcm0 < 0``: none), in loops: the same QP to rounding (``tests/accel``)."""
+    (``rcm0 < 0``: none), in loops: the same QP to rounding (``tests/vpc/test_lean.py``). No
+    joint-limit braking (the builder takes its numpy path inside that zone)."""
     Np, Nc = dtC.shape
     nu = Nc * n
     nx = P.shape[0]

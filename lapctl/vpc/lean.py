@@ -102,6 +102,7 @@ class QpBuilder:
         self._d0 = p.qdd_max_rad_s2 * p.loop_dt_s
         self._C = st.C
         self._r_u = cons.input_radius(p)
+        self._brake_zone = self._r_u * self._r_u / (2.0 * cons.BRAKE_SHARE * p.qdd_max_rad_s2)
         self._d = (p.qdd_max_rad_s2 * p.dt_s)[None, :]
         self._zero_mu = np.zeros((Np, 2))
         self._zero_sigma = np.zeros(Np + 1)
@@ -114,7 +115,8 @@ class QpBuilder:
         self._dtC3 = (p.dt_s * st.C)[:, :, None]
         self._2dtC3 = 2.0 * self._dtC3
         # The compiled kernel (lapctl.accel.qp_build) covers comfort / center tracking with the
-        # linearized circle CBF, the chance rows and the RCM rows; the rest stays on this path.
+        # linearized circle CBF, the chance rows and the RCM rows, away from the joint limits'
+        # braking zone; the rest stays on this path.
         self._compiled_case = (pre.tracking in ("comfort", "center") and p.n_tips == 0
                                and not (pre.cbf and p.cbf_form == "polygon"))
         c = accel.carr
@@ -132,7 +134,7 @@ class QpBuilder:
 
     def build(self, x: VpcInputs) -> QP:
         """The QP of inputs ``x`` (the builder's arrays; valid until the next call)."""
-        if self._compiled_case and accel.enabled():
+        if self._compiled_case and accel.enabled() and not self._near_limit(x.q0):
             return self._build_compiled(x)
         p, st = self.p, self._st
         Np, n, nu = p.Np, p.n, p.nu
@@ -272,6 +274,13 @@ class QpBuilder:
             hi[:mf] *= inv_f
         return QP(P=P, c=c, A=A, l=lo, u=hi, lb=st.lb, ub=st.ub, S0=S0, Gamma=Gamma,
                   rows=dict(rows))
+
+    def _near_limit(self, q0: Array) -> bool:
+        """A joint within :func:`lapctl.vpc.constraints.brake_joint_limits`' zone of a limit:
+        its bound changes are built on the numpy path (they are rare; the kernel has none)."""
+        p = self.p
+        return bool(np.any(q0 - p.q_min_rad < self._brake_zone)
+                    or np.any(p.q_max_rad - q0 < self._brake_zone))
 
     def _build_compiled(self, x: VpcInputs) -> QP:
         """:meth:`build` in one compiled kernel (:func:`lapctl.accel.qp_build`)."""

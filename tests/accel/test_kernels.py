@@ -91,15 +91,17 @@ def test_switch_and_environment() -> None:
     accel.set_enabled(True)
     assert accel.enabled()
     code = ("import sys; from lapctl import accel; from lapctl.kinematics.dh import DHArm; "
-            "a = [accel.enabled(), 'numba' in sys.modules]; accel.warm(); "
+            "from lapctl.vpc.lean import QpBuilder; from lapctl.gp import ResidualGP; "
+            "a = ['numba' in sys.modules]; "
             "print(a + [accel.enabled(), 'numba' in sys.modules])")
     off = subprocess.run([sys.executable, "-c", code], env={"LAPCTL_NUMBA": "0", "PATH": ""},
                          capture_output=True, text=True, check=True)
-    assert off.stdout.strip() == "[False, False, False, False]"
-    # Nothing imported or compiled before warm() (a process without a controller pays nothing).
+    assert off.stdout.strip() == "[False, False, False]"
+    # Nothing imported or compiled before the first enabled() / warm() (a process that never
+    # reaches a kernel pays nothing); from then on the kernels are in use.
     on = subprocess.run([sys.executable, "-c", code], env={"PATH": ""},
                         capture_output=True, text=True, check=True)
-    assert on.stdout.strip() == "[False, False, True, True]"
+    assert on.stdout.strip() == "[False, True, True]"
 
 
 @pytest.mark.parametrize("prior_mean", ["zero", "lag"])
