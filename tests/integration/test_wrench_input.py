@@ -149,7 +149,10 @@ def test_the_simulated_ft_sensor_adapts_the_trocar_and_the_recording_replays_exa
     sim = s["adapter"]
     assert sim["wrenches_published"] >= 0.9 * sim["steps"]
     w = s["inputs"]["in/wrench"]
-    assert w["accepted"] >= 0.5 * s["cycles"] and w["rejected"] == {}
+    # Only age may refuse a reading: beside a busy machine (CI at load 10) 72 of 1417 came
+    # later than the 50 ms wrench timeout, as the joint state's can; never malformed or out
+    # of order.
+    assert w["accepted"] >= 0.5 * s["cycles"] and set(w["rejected"]) <= {"stale"}, w
     tr = s["trocar"]
     # The scenario's 10% DH error puts the true port millimetres from the configured point;
     # the wall's push moved the adapted point toward it.
