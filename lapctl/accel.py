@@ -8,8 +8,9 @@ Nothing is compiled, and numba is not imported, until :func:`warm` or the first
 :func:`enabled` (the controller calls :func:`warm` at construction, never inside the loop): a
 process that never reaches a kernel (``lapctl ctl``, ``config check``) pays neither numba's
 import nor its memory. :func:`warm` compiles each kernel, or loads it from numba's disk cache
-(``cache=True``: ``__pycache__`` beside this file, or numba's per-user cache directory when
-that is not writable), and from then on the callers take the kernels.
+(``cache=True``: ``NUMBA_CACHE_DIR`` when set, as the systemd unit does, else ``__pycache__``
+beside this file, else numba's per-user cache directory; with none writable they are compiled
+in memory, with a warning), and from then on the callers take the kernels.
 
 ``LAPCTL_NUMBA=0`` in the environment, or :func:`set_enabled` (False), selects the numpy path.
 """
@@ -17,6 +18,7 @@ that is not writable), and from then on the callers take the kernels.
 from __future__ import annotations
 
 import importlib.util
+import logging
 import math
 import os
 from collections.abc import Callable
@@ -34,6 +36,9 @@ AVAILABLE = not _OFF and importlib.util.find_spec("numba") is not None
 
 _KERNELS: list[str] = []  # in definition order: a kernel that calls another comes after it
 _compiled = False
+_log = logging.getLogger("lapctl.accel")
+#: The kernels compiled without the disk cache (no writable cache directory).
+_uncached: list[str] = []
 _want = True  # set_enabled's choice
 _enabled = False  # _want and _compiled (a plain global: read every call)
 
@@ -71,10 +76,22 @@ def _compile() -> None:
     global _compiled
     import numba
 
-    jit: Any = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+    opts: dict[str, Any] = {"nogil": True, "fastmath": False, "error_model": "numpy"}
     g = globals()
     for name in _KERNELS:
-        g[name] = jit(g[name])
+        try:
+            g[name] = numba.njit(cache=True, **opts)(g[name])
+        except RuntimeError as e:
+            # No writable cache directory (site-packages read-only and no writable home, as
+            # under the unit's ProtectSystem=strict without NUMBA_CACHE_DIR): compile in
+            # memory, in every process, rather than not start.
+            if "cannot cache" not in str(e):
+                raise
+            if not _uncached:
+                _log.warning("numba has no writable cache directory (%s): the kernels are "
+                             "compiled at every start; set NUMBA_CACHE_DIR", e)
+            _uncached.append(name)
+            g[name] = numba.njit(cache=False, **opts)(g[name])
     _compiled = True
 
 

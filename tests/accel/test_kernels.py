@@ -154,3 +154,29 @@ def test_no_kernel_compiles_in_the_loop() -> None:
     after = [len(k.signatures) for k in kernels]  # type: ignore[attr-defined]
     assert after == before, [k.py_func.__name__ for k, a, b in zip(kernels, after, before,  # type: ignore[attr-defined]
                                                                    strict=True) if a != b]
+
+
+def test_kernels_compile_without_a_writable_cache_directory() -> None:
+    """The deployed unit's ProtectSystem=strict makes site-packages read-only: with no cache
+    directory numba refuses ``cache=True`` ("no locator available"); the kernels are then
+    compiled in memory with a warning, and the controller still gets them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import logging, sys\n"
+        "from numba.core import caching\n"
+        "impl = getattr(caching, 'CacheImpl', None) or caching._CacheImpl\n"
+        "impl._locator_classes = []  # no directory is writable\n"
+        "logging.basicConfig(level=logging.WARNING)\n"
+        "from lapctl import accel\n"
+        "accel.warm()\n"
+        "assert accel.enabled(), 'kernels not enabled'\n"
+        "print(len(accel._uncached), len(accel._KERNELS))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    n_uncached, n_kernels = map(int, r.stdout.split())
+    assert n_uncached == n_kernels > 0
+    assert "no writable cache directory" in r.stderr

@@ -106,6 +106,10 @@ def test_unit_has_the_settings_the_daemon_relies_on() -> None:
     assert one("CapabilityBoundingSet") == "" and one("NoNewPrivileges") == "yes"
     assert one("ProtectSystem") == "strict" and one("ProtectHome") == "yes"
     assert one("PrivateTmp") == "yes" and one("StateDirectory") == "lapctl"
+    # numba's kernel cache in the writable cache directory (site-packages is read-only here).
+    env = dict(kv.split("=", 1) for line in svc["Environment"] for kv in line.split())
+    assert one("CacheDirectory") == "lapctl"
+    assert env["NUMBA_CACHE_DIR"].startswith("/var/cache/lapctl/")
     families = set(one("RestrictAddressFamilies").split())
     assert families == {"AF_UNIX", "AF_INET", "AF_INET6", "AF_NETLINK"}
     # Real time must stay possible: these would forbid SCHED_FIFO or its syscalls.
