@@ -42,6 +42,11 @@ from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
 from tests.daemon.doubles import RecordingAdapter, ScriptedController
 from tests.integration.netutil import client, free_port, router, wait_until
 
+#: How long a message may take to arrive through the loopback router before a test calls it
+#: lost: an upper bound, not a speed (waits return as soon as the message is there). 3 s was
+#: not enough for the suite at load 10.
+EVENTUALLY_S = 10.0
+
 S = SupervisorState
 MS = 1_000_000
 _names = itertools.count()
@@ -101,7 +106,7 @@ class Rig:
     # -- inputs (stamped with the virtual time), delivered before the next cycle
     def _deliver(self, mb: Any, before: int) -> None:
         ok = wait_until(lambda: (self.d._poll_inputs(self.now) or True)
-                        and mb.counters["received"] > before, 3.0)
+                        and mb.counters["received"] > before, EVENTUALLY_S)
         assert ok, f"{mb.name} never arrived"
 
     def send_js(self, q: np.ndarray | None = None) -> None:
@@ -160,10 +165,10 @@ class Rig:
 
     def ctl_raw(self, payload: bytes) -> Any:
         # Identified by its session's link (the gate refuses anonymous ctl over Zenoh).
-        replies = self.client.get(self.keys.ctl, payload=payload, timeout=3.0,
+        replies = self.client.get(self.keys.ctl, payload=payload, timeout=EVENTUALLY_S,
                                   attachment=caller_attachment(self.client, "test"))
         got: list[Any] = []
-        deadline = time.monotonic() + 3.0
+        deadline = time.monotonic() + EVENTUALLY_S
         while not got and time.monotonic() < deadline:
             self.d._poll_ctl(self.now)
             r = replies.try_recv()
@@ -208,7 +213,7 @@ def test_lifecycle_and_explicit_enable(rig: Rig) -> None:
     lim = WireLimits.from_config(rig.cfg)
     msgs = []
     assert wait_until(lambda: (msgs.extend(iter(lambda: rig.cmd_sub.try_recv(), None)) or True)
-                      and len(msgs) >= 65, 3.0)
+                      and len(msgs) >= 65, EVENTUALLY_S)
     last = decode_joint_velocity(msgs[-1].payload.to_bytes(), lim)
     np.testing.assert_allclose(last.body.qd_rad_s, QD)
     assert last.body.valid_until_ns == last.stamp_ns + int(rig.cfg.watchdog.command_valid_for_s
@@ -409,7 +414,7 @@ def test_stall_watchdog_stops_the_adapter(cfg: LapctlConfig, net: tuple[Any, Any
         assert rig.ctl("enable").ok
         stops = rig.adapter.stops
         rig.run(1)
-        assert wait_until(lambda: rig.adapter.stops > stops, 3.0)  # no cycles: the thread acts
+        assert wait_until(lambda: rig.adapter.stops > stops, EVENTUALLY_S)  # no cycles: the thread acts
         rig.fresh()
         out = rig.cycle()
         np.testing.assert_array_equal(out, 0.0)
@@ -443,28 +448,41 @@ def test_estop_key_acts_first_in_the_next_tick(rig: Rig) -> None:
     rig.enable_and_move(QD)
     c = rig.client
     att = caller_attachment(c, "flood")
-    replies = [c.get(rig.keys.ctl, payload=b"\xc1", attachment=att, timeout=3.0)
+    replies = [c.get(rig.keys.ctl, payload=b"\xc1", attachment=att, timeout=EVENTUALLY_S)
                for _ in range(100)]
+    seen_kp = c.declare_subscriber(rig.keys.keypoints, zenoh.handlers.FifoChannel(256))
+    seen_estop = c.declare_subscriber(rig.keys.estop, zenoh.handlers.FifoChannel(4))
     for _ in range(100):
         rig.pub_kp.put(b"\xc1")
     c.put(rig.keys.estop, encode_estop("console1", "test", seq=1, stamp_ns=rig.now))
-    time.sleep(0.5)  # everything has arrived and waits in the rings
+    # Everything has gone through the router (a second subscriber saw it) and waits in the
+    # daemon's rings.
+    kp: list[Any] = []
+    assert wait_until(lambda: (kp.extend(iter(lambda: seen_kp.try_recv(), None)) or True)
+                      and len(kp) >= 100 and seen_estop.try_recv() is not None, EVENTUALLY_S)
+    time.sleep(0.05)
+    seen_kp.undeclare()
+    seen_estop.undeclare()
     req0 = rig.d.ctl_gate.counters["requests"]
     np.testing.assert_array_equal(rig.cycle(), 0.0)       # one tick
     assert rig.d.supervisor.state is S.ESTOP and rig.adapter.estops == 1
     assert "estop key from console1: test" in [r.error for r in rig.d.audit.recent()]
     # That same tick then served its budget of the flood, already answering "estop".
     assert rig.d.ctl_gate.counters["requests"] - req0 > 0
-    got = []
-    time.sleep(0.3)
-    for r in replies:
-        try:
-            x = r.try_recv()
-        except zenoh.ZError:  # no reply: overwritten in the ctl ring, or not served yet
-            continue
-        if x is not None and x.ok is not None:
-            got.append(decode_ctl_reply(x.ok.payload.to_bytes()).body.state)
-    assert got and set(got) == {"estop"}
+    got: list[str] = []
+
+    def collect() -> bool:
+        for r in replies:
+            try:
+                x = r.try_recv()
+            except zenoh.ZError:  # no reply: overwritten in the ctl ring, or not served yet
+                continue
+            if x is not None and x.ok is not None:
+                got.append(decode_ctl_reply(x.ok.payload.to_bytes()).body.state)
+        return bool(got)
+
+    assert wait_until(collect, EVENTUALLY_S)
+    assert set(got) == {"estop"}
     assert rig.d.mb_keypoints.rejected.get("malformed", 0) > 0
 
 
@@ -520,14 +538,14 @@ def test_status_and_liveliness(rig: Rig) -> None:
         rig.run(25)
         msgs: list[Any] = []
         assert wait_until(lambda: (msgs.extend(iter(lambda: rig.status_sub.try_recv(), None))
-                                   or True) and len(msgs) >= 3, 3.0)
+                                   or True) and len(msgs) >= 3, EVENTUALLY_S)
         st = decode_status(msgs[-1].payload.to_bytes()).body
         assert st["state"] == "idle" and st["strategy"] == rig.cfg.controller.strategy
         assert set(st["cycle_us"]) == {"p50", "p99", "max"}
         assert st["counters"]["cycles"] >= 20
         assert st["fov"]["margin_px"] == pytest.approx(420.0 - np.hypot(0.0, 0.0))
         assert st["adapter"]["lifecycle"] == "active"
-        assert wait_until(lambda: "vision" in rig.d.status()["alive"], 3.0)
+        assert wait_until(lambda: "vision" in rig.d.status()["alive"], EVENTUALLY_S)
         assert "controller" in rig.d.status()["alive"]
     finally:
         tok.undeclare()
@@ -539,14 +557,14 @@ def test_shutdown_zero_first_then_deactivate_and_close(rig: Rig) -> None:
     rig.enable_and_move(QD)
     live = rig.client.liveliness().declare_subscriber(rig.keys.alive("controller"),
                                                       zenoh.handlers.RingChannel(8), history=True)
-    assert wait_until(lambda: live.try_recv() is not None, 3.0)
+    assert wait_until(lambda: live.try_recv() is not None, EVENTUALLY_S)
     rig.d.shutdown()
     np.testing.assert_array_equal(rig.adapter.writes[-1][0], 0.0)
     assert rig.adapter.events[-3:] == ["stop", "deactivate", "close"]
     assert rig.adapter.lifecycle.value == "finalized"
     gone = []
     assert wait_until(lambda: (gone.extend(iter(lambda: live.try_recv(), None)) or True)
-                      and any(s.kind == zenoh.SampleKind.DELETE for s in gone), 3.0)
+                      and any(s.kind == zenoh.SampleKind.DELETE for s in gone), EVENTUALLY_S)
     live.undeclare()
 
 
