@@ -66,6 +66,9 @@ class TrocarAdaptConfig(Strict):
     # A wrench older than this [s] is stale: the adaptation holds the point (the arm keeps
     # pivoting about the last adapted one) until a fresh one arrives; also refused on arrival.
     wrench_timeout_s: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+    # Adapt the pivot's change with the pose too (a linear map of the joints, normalized LMS),
+    # the joints' scale of that map [rad] (None: the point only).
+    pose_scale_rad: PositiveFloat | None = None
 
 
 class TrocarConfig(Strict):

@@ -201,7 +201,7 @@ class Controller:
             self.trocar_adapter = TrocarAdapter(
                 self.rcm.p_trocar_in_base_m, a.wall_stiffness_n_per_m, a.time_constant_s,
                 a.max_offset_m, a.max_rate_m_s, a.max_model_error_m,
-                self.model.T_camera_in_flange[:3, :3].T,
+                self.model.T_camera_in_flange[:3, :3].T, a.pose_scale_rad,
             )
         self._loop_dt_s = 1.0 / cfg.loop.rate_hz
         self.strategy = ""
@@ -432,7 +432,7 @@ class Controller:
                         ad.hold()  # the arm at rest (or held) does not follow the point
                 else:
                     p_old = ad.p_hat
-                    p_new = ad.step(T, T[:3, :3] @ self.rcm.axis_in_camera, self._loop_dt_s)
+                    p_new = ad.step(T, T[:3, :3] @ self.rcm.axis_in_camera, self._loop_dt_s, q)
                     if p_new is not p_old:
                         self.rcm = self.rcm.with_trocar(p_new)
             rcm_st = self.rcm.state_from_pose(T, J_b)
@@ -477,6 +477,10 @@ class Controller:
         common: dict[str, object] = {}
         if self.trocar_adapter is not None:
             common["trocar_in_base_m"] = self.trocar_adapter.p_hat
+        if rcm_st is not None:
+            common["rcm_linearization"] = (
+                rcm_st.lateral_m, rcm_st.J_lateral,
+                math.sqrt(rcm_err * rcm_err + rcm_st.insertion_m * rcm_st.insertion_m))
         if self.virtual:
             tips = self.tracker.states()
             vs = self._virtual_state(T, J_r, tips)

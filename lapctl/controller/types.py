@@ -52,6 +52,9 @@ class CycleOutput:
     # The trocar point the cycle used when it adapts to the wall force (robot.trocar.adapt),
     # base [m] (3,); None when the configured point is fixed.
     trocar_in_base_m: Array | None = None
+    # The RCM error at this cycle's joints about that point, for the safety filter's check:
+    # (lateral e (3,) [m], its Jacobian (3, n) [m/rad], |p_t - p_c| [m]); None without a trocar.
+    rcm_linearization: tuple[Array, Array, float] | None = None
     # The QP solve's wall time [us] (the solver's native call) and the CPU time this thread
     # spent in it [us] (what the solve budget judges, controller.max_solve_time_s).
     solve_us: float = 0.0

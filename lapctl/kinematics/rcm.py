@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,8 +110,23 @@ class RcmModel:
 
     def with_trocar(self, p_trocar_in_base_m: Sequence[float] | Array) -> RcmModel:
         """The same arm and shaft with another trocar point."""
-        return RcmModel(self.arm, self.T_camera_in_flange, self.axis_in_camera,
-                        self.basis_in_camera, np.asarray(p_trocar_in_base_m, dtype=float).copy())
+        m = RcmModel(self.arm, self.T_camera_in_flange, self.axis_in_camera,
+                     self.basis_in_camera, np.asarray(p_trocar_in_base_m, dtype=float).copy())
+        if "_reach_parts" in self.__dict__:  # the same arm: its reach carries over
+            m.__dict__["_reach_parts"] = self.__dict__["_reach_parts"]
+        return m
+
+    def same_geometry(self, other: RcmModel | None) -> bool:
+        """True when ``other`` has the same arm, hand-eye and shaft axis (the trocar may
+        differ): the same RCM error function up to the trocar point."""
+        if other is None:
+            return False
+        a, b = self.arm, other.arm
+        return (a.convention == b.convention
+                and all(np.array_equal(getattr(a, f), getattr(b, f)) for f in
+                        ("a_m", "d_m", "alpha_rad", "theta_offset_rad", "prismatic"))
+                and np.array_equal(self.T_camera_in_flange, other.T_camera_in_flange)
+                and np.array_equal(self.axis_in_camera, other.axis_in_camera))
 
     # ------------------------------------------------------------------ geometry
 
@@ -123,6 +139,37 @@ class RcmModel:
         """``(e (3,), d)``: lateral error and insertion [m] at ``q`` (forward kinematics only)."""
         p_c, z = self.shaft_line(q)
         return lateral_and_insertion(p_c, z, self.p_trocar_in_base_m)
+
+    @cached_property
+    def _reach_parts(self) -> tuple[float, tuple[int, ...]]:
+        """(the fixed part of :meth:`reach_m` [m], the prismatic joints' indices)."""
+        arm = self.arm
+        fixed = float(np.sum(np.abs(arm.a_m)) + np.sum(np.abs(arm.d_m))
+                      + np.linalg.norm(self.T_camera_in_flange[:3, 3]))
+        return fixed, tuple(int(i) for i in np.flatnonzero(arm.prismatic))
+
+    def reach_m(self, q: Array, dq: Array) -> float:
+        """A bound on the distance from any joint axis to the camera origin along ``q + t dq``,
+        ``t`` in [0, 1] [m] (at least 1 m, which also bounds a prismatic joint's unit motion):
+        the DH link lengths, a prismatic joint's largest extension and the hand-eye offset."""
+        r, prismatic = self._reach_parts
+        for i in prismatic:
+            a, b = float(q[i]), float(q[i] + dq[i])
+            r += max(abs(a), abs(b))
+        return max(r, 1.0)
+
+    def remainder_bound_m(self, q: Array, dq: Array, w_norm_m: float) -> float:
+        """Bound on ``|e(q + dq) - e(q) - J_e(q) dq|`` [m] (the linearization's remainder).
+
+        With ``s = |dq|_1``, ``R`` = :meth:`reach_m` and ``W = |w| + s R`` (``w = p_t - p_c``
+        at ``q``, its norm ``w_norm_m``): along ``q + t dq`` the camera origin's acceleration is
+        at most ``2 s^2 R``, the shaft direction's ``2 s^2`` (its rate ``s``), so
+        ``|e''| <= s^2 (8 R + 6 W)`` and the remainder is at most half of it (Taylor, integral
+        form). docs/method.md section 10 derives it; tests/kinematics/test_rcm.py checks it
+        against the exact error."""
+        s = float(np.abs(dq).sum())
+        R = self.reach_m(q, dq)
+        return 0.5 * s * s * (8.0 * R + 6.0 * (w_norm_m + s * R))
 
     def state(self, q: Sequence[float] | Array) -> RcmState:
         """Error, insertion and their Jacobians at ``q``."""

@@ -20,6 +20,14 @@ hold, a saturated joint) the integrator stops instead of running the point away,
 adaptation alone never takes the model error to the hold limit. ``k_hat`` only scales the gain:
 a wall twice as stiff as assumed halves ``tau``.
 
+Pose map (``pose_scale_rad`` set): the true pivot, read in the model's coordinates, moves with
+the pose (the kinematic error is a function of the joints), so during a pan the integrator
+lags it by about its speed times ``tau``. The map adapts ``p_hat(q) = p_0 + G (q - q_ref) / s``
+(``s`` = ``pose_scale_rad``, ``q_ref`` the joints at the first update) by normalized LMS on
+the same error: ``p_0 += k e``, ``G += k e ((q - q_ref) / s)^T``, ``k = min(dt / tau, 1) / (1 +
+|q - q_ref|^2 / s^2)``: at ``q_ref`` exactly the integrator above, away from it the point follows
+the pose with what it learnt. Nothing moves at rest (``q`` constant, the force dropped).
+
 What the adapter did last is in ``state`` (``adapting`` or ``held``) and ``why`` (why it held:
 the arm at rest, the wrench stale or never received, the anti-windup bound), for the daemon's
 status.
@@ -45,6 +53,7 @@ class TrocarAdapter:
         max_rate_m_s: float,
         max_model_error_m: float,
         R_flange_in_camera: Array,
+        pose_scale_rad: float | None = None,
     ) -> None:
         if not (stiffness_n_per_m > 0 and time_constant_s > 0 and max_offset_m > 0
                 and max_rate_m_s > 0 and max_model_error_m > 0):
@@ -57,6 +66,12 @@ class TrocarAdapter:
         self.max_rate = float(max_rate_m_s)
         self.max_model_error = float(max_model_error_m)
         self.R_fc = np.asarray(R_flange_in_camera, dtype=float)  # flange axes in camera
+        if pose_scale_rad is not None and not pose_scale_rad > 0:
+            raise ValueError("pose_scale_rad must be positive")
+        self.pose_scale = pose_scale_rad
+        self._p0 = self.p_config.copy()
+        self._G: Array | None = None  # (3, n), learnt with the pose map
+        self._q_ref: Array | None = None
         self._force: Array | None = None
         self.updates = 0
         self.clamped = 0
@@ -70,6 +85,9 @@ class TrocarAdapter:
         """Back to the configured point; the last force forgotten."""
         self.p_hat = self.p_config.copy()
         self._force = None
+        self._p0 = self.p_config.copy()
+        self._G = None
+        self._q_ref = None
 
     def on_force(self, f_in_flange_n: Array) -> None:
         """The latest wall force on the shaft in the sensor (flange) frame [N], (3,)."""
@@ -115,27 +133,49 @@ class TrocarAdapter:
         d = self.p_hat - self.p_config
         return float(np.sqrt(d @ d))
 
-    def step(self, T_camera_in_base: Array, axis_in_base: Array, dt_s: float) -> Array:
+    def step(self, T_camera_in_base: Array, axis_in_base: Array, dt_s: float,
+             q: Array | None = None) -> Array:
         """Advance ``p_hat`` by one cycle of ``dt_s`` with the latest force (consumed); returns it
         (the same object when it did not move).
 
         ``T_camera_in_base`` the model's camera pose, ``axis_in_base`` the shaft's unit direction
-        ``z`` (both at the measured joints).
+        ``z`` (both at the measured joints ``q``, needed by the pose map).
         """
         f = self._force
         if f is None or not dt_s > 0:
+            if (self._G is not None and self._q_ref is not None and q is not None
+                    and self.pose_scale is not None):
+                # Nothing to learn from: the point still follows the pose by the learnt map.
+                p = self._p0 + self._G @ ((q - self._q_ref) / self.pose_scale)
+                if not np.array_equal(p, self.p_hat):
+                    self.p_hat = p
             return self.p_hat
         self._force = None
         R = T_camera_in_base[:3, :3]
         f_base = R @ (self.R_fc @ f)
         z = axis_in_base
         e = (f_base - (z @ f_base) * z) / self.k        # where the port is from the shaft [m]
-        step = min(dt_s / self.tau, 1.0) * e
+        k = min(dt_s / self.tau, 1.0)
+        phi: Array | None = None
+        if self.pose_scale is not None and q is not None:
+            if self._q_ref is None:
+                self._q_ref = np.asarray(q, dtype=float).copy()
+                self._G = np.zeros((3, self._q_ref.size))
+            phi = (q - self._q_ref) / self.pose_scale
+            k /= 1.0 + float(phi @ phi)
+        step = k * e
         ns = float(np.sqrt(step @ step))
         cap = self.max_rate * dt_s
         if ns > cap:
             step *= cap / ns
-        p = self.p_hat + step
+        if phi is not None:
+            assert self._G is not None
+            # The learnt part moves with the pose; the update (p_0 and G together) is capped.
+            p0 = self._p0 + step
+            G = self._G + np.outer(step, phi)
+            p = p0 + G @ phi
+        else:
+            p = self.p_hat + step
         # Anti-windup: within max_model_error of the model's shaft line.
         w = p - T_camera_in_base[:3, 3]
         e_model = w - (z @ w) * z
@@ -153,6 +193,13 @@ class TrocarAdapter:
         if nd > self.max_offset:
             p = self.p_config + d * (self.max_offset / nd)
             self.clamped += 1
+            if phi is not None:  # the map keeps its last in-bound state
+                self.p_hat = p
+                self.updates += 1
+                self.state, self.why = "adapting", ""
+                return p
+        if phi is not None:
+            self._p0, self._G = p0, G
         self.p_hat = p
         self.updates += 1
         self.state, self.why = "adapting", ""

@@ -12,7 +12,11 @@ A zero command (a stop) always passes as is: stopping is never rate-limited.
 
 With a trocar (``rcm``, :mod:`lapctl.kinematics.rcm`), last: a command that would take the
 shaft further than ``rcm_limit_m`` off the trocar point within the lookahead, and further off
-than it is now, is refused whole (zero velocity, counted as ``rcm_refused``).
+than it is now, is refused whole (zero velocity, counted as ``rcm_refused``). The error at the
+command's end is the exact forward kinematics, unless the controller's linearization at the
+same joints (:meth:`SafetyFilter.set_rcm_linearization`) plus a bound on its remainder
+(:meth:`lapctl.kinematics.rcm.RcmModel.remainder_bound_m`) already proves it within the limit
+(counted as ``rcm_bounded``): the same verdict without the kinematics in nearly every cycle.
 """
 
 from __future__ import annotations
@@ -65,12 +69,14 @@ class SafetyFilter:
         self.last_flags: tuple[str, ...] = ()
         self.counters = {
             "non_finite": 0, "absurd": 0, "bad_state": 0, "velocity_scaled": 0,
-            "accel_limited": 0, "joint_limit_stops": 0, "rcm_refused": 0,
+            "accel_limited": 0, "joint_limit_stops": 0, "rcm_refused": 0, "rcm_bounded": 0,
         }
         if (rcm is None) != (rcm_limit_m is None):
             raise ValueError("rcm and rcm_limit_m go together")
         self.rcm = rcm
         self.rcm_limit_m = rcm_limit_m
+        # The controller's RCM error and its Jacobian at this cycle's joints: (q, e, J_e, |w|).
+        self._rcm_lin: tuple[Array, Array, Array, float] | None = None
 
     @classmethod
     def for_config(
@@ -118,11 +124,27 @@ class SafetyFilter:
         if self.rcm is not None and self.rcm.p_trocar_in_base_m is not p_in_base_m:
             self.rcm = self.rcm.with_trocar(p_in_base_m)
 
+    def set_rcm_linearization(self, q: Array, lateral_m: Array, J_lateral: Array,
+                              w_norm_m: float) -> None:
+        """The RCM error ``e`` (3,) [m], its Jacobian (3, n) and ``|p_t - p_c|`` [m] at the
+        joints ``q`` of the next :meth:`apply` (the controller's, about the same trocar point);
+        used by that call only, when its ``q`` is this one."""
+        self._rcm_lin = (q, lateral_m, J_lateral, w_norm_m)
+
     def _rcm_refuses(self, cmd: Array, q: Array) -> bool:
         """True when ``cmd`` held for the lookahead ends beyond the RCM limit, further off the
-        trocar than now (one forward kinematics; a second only near the limit)."""
+        trocar than now (one forward kinematics, none when the linearization's bound suffices;
+        a second only near the limit)."""
         assert self.rcm is not None and self.rcm_limit_m is not None
-        e_next, _ = self.rcm.error(q + cmd * self.lookahead_s)
+        dq = cmd * self.lookahead_s
+        lin, self._rcm_lin = self._rcm_lin, None
+        if lin is not None and (lin[0] is q or np.array_equal(lin[0], q)):
+            e_lin = lin[1] + lin[2] @ dq
+            bound = self.rcm.remainder_bound_m(q, dq, lin[3])
+            if math.sqrt(float(e_lin @ e_lin)) + bound <= self.rcm_limit_m:
+                self.counters["rcm_bounded"] += 1
+                return False  # |e(q + dq)| <= |e_lin| + remainder <= the limit: proven
+        e_next, _ = self.rcm.error(q + dq)
         err_next = math.sqrt(float(e_next @ e_next))
         if not err_next > self.rcm_limit_m:
             return False

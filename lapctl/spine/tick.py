@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.exceptions import ConfigError, LapctlError
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.safety import (
     CycleCheck,
     Reason,
@@ -171,6 +172,14 @@ class Tick:
         self.filter = SafetyFilter.for_config(cfg, self.period_s,
                                               lookahead_s=wd.command_valid_for_s)
         self.inputs = Inputs(cfg, controller, record=self._record if recorder else None)
+        # The controller's RCM linearization reaches the filter only when it is about the
+        # filter's own kinematics (the same arm, hand-eye and shaft).
+        inner: Any = controller
+        for attr in ("inner", "ctrl"):
+            inner = getattr(inner, attr, inner)
+        frc, crc = self.filter.rcm, getattr(inner, "rcm", None)
+        self._rcm_lin_ok = (frc is not None and isinstance(crc, RcmModel)
+                            and frc.same_geometry(crc))
         self.times = StageTimes()
         self._c_px = np.asarray(cfg.fov_center_px, dtype=float)
         self._r_px = cfg.fov.radius_px
@@ -363,6 +372,12 @@ class Tick:
             go = False
         if out is not None and out.trocar_in_base_m is not None:
             self.filter.set_trocar(out.trocar_in_base_m)  # the controller's adapted trocar
+        if self._rcm_lin_ok and out is not None and out.rcm_linearization is not None \
+                and q is not None:
+            # The controller's RCM error at these joints: the filter's check needs no
+            # kinematics when its remainder bound already proves the command within the limit.
+            e_l, J_l, w_l = out.rcm_linearization
+            self.filter.set_rcm_linearization(q, e_l, J_l, w_l)
         dt_cmd = (None if not self._uneven or self._last_send_ns is None
                   else (send_ns - self._last_send_ns) * 1e-9)
         def limited() -> Array:  # the safety filter's command, or its stop

@@ -88,3 +88,46 @@ def test_plane_basis_is_orthonormal_and_normal_to_the_axis() -> None:
         np.testing.assert_allclose(B.T @ B, np.eye(2), atol=1e-12)
         np.testing.assert_allclose(ax @ B, 0.0, atol=1e-12)
     np.testing.assert_allclose(plane_basis(np.array([0.0, 0.0, 1.0])), np.eye(3)[:, :2])
+
+
+def _ecm_like() -> RcmModel:
+    h = np.pi / 2
+    arm = DHArm(a_m=np.zeros(4), d_m=np.array([0.0, 0.0, -0.3822, 0.3829]),
+                alpha_rad=np.array([h, -h, h, 0.0]), theta_offset_rad=np.array([h, -h, 0.0, 0.0]),
+                prismatic=np.array([False, False, True, False]), convention="modified")
+    return RcmModel.create(arm, make_transform(rpy_to_matrix([0.0, 0.0, -h]), [0.0, 0.0, 0.0]),
+                           [0.003, -0.002, 0.001])
+
+
+@pytest.mark.parametrize("arm", ["ur5e", "ur5e-angled", "ecm"])
+def test_the_remainder_bound_holds_against_the_exact_error(cfg: LapctlConfig, arm: str) -> None:
+    """|e(q + dq) - e(q) - J_e dq| <= remainder_bound_m on random poses and steps from tiny to
+    0.3 rad (the safety filter skips its forward kinematics on this bound). It is loose (a
+    norm bound: about 200x the true remainder on the UR5e) but small where the filter uses it:
+    a command of
+    0.1 rad/s summed over the joints, held 50 ms (|dq|_1 = 5 mrad), is bounded within 0.2 mm of
+    the 2 mm limit."""
+    rng = np.random.default_rng(15)
+    if arm == "ecm":
+        model = _ecm_like()
+        lo, hi = np.array([-1.0, -0.7, 0.03, -1.5]), np.array([1.0, 1.1, 0.22, 1.5])
+    else:
+        base = RcmModel.from_config(cfg)
+        axis = np.array([0.0, 0.0, 1.0]) if arm == "ur5e" else np.array([0.0, 0.5, 1.0])
+        model = RcmModel.create(base.arm, base.T_camera_in_flange, base.p_trocar_in_base_m, axis)
+        lo = np.asarray(cfg.robot.q_min_rad) * 0.5
+        hi = np.asarray(cfg.robot.q_max_rad) * 0.5
+    for k in range(400):
+        q = rng.uniform(lo, hi)
+        scale = 10.0 ** rng.uniform(-4.0, np.log10(0.3))
+        dq = rng.normal(0.0, 1.0, q.size)
+        dq *= scale / np.sum(np.abs(dq))
+        st = model.state(q)
+        e1, _ = model.error(q + dq)
+        rem = float(np.linalg.norm(e1 - st.lateral_m - st.J_lateral @ dq))
+        w = float(np.hypot(st.error_m, st.insertion_m))
+        bound = model.remainder_bound_m(q, dq, w)
+        assert rem <= bound * (1.0 + 1e-9) + 1e-15, (k, q, dq, rem, bound)
+    q = 0.5 * (lo + hi)
+    dq = np.full(q.size, 0.005 / q.size)
+    assert model.remainder_bound_m(q, dq, 0.1) < 2e-4

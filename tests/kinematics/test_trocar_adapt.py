@@ -138,3 +138,53 @@ def test_state_says_what_the_adapter_did_and_why() -> None:
     snap = ad.snapshot()
     assert snap["state"] == "held" and snap["held_stale"] == 1 and snap["windup_stops"] > 0
     assert snap["offset_mm"] == pytest.approx(1e3 * ad.offset_m(), abs=1e-3)
+
+
+def _moving_port(ad: TrocarAdapter, cycles: int, v_rad_s: float) -> list[float]:
+    """The true port read in the model's coordinates moves with the pose: 20 mm/rad along x of
+    joint 0, 8 mm/rad along y of joint 1 (a kinematic error). The arm pans both joints at
+    ``v_rad_s`` and puts its shaft (along z) through p_hat at once. Returns the true lateral
+    error |port(q) - p_hat| per cycle [m]."""
+    z = np.array([0.0, 0.0, 1.0])
+    out = []
+    q = np.zeros(6)
+    for _ in range(cycles):
+        q = q + v_rad_s * DT * np.array([1.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+        port = np.array([0.02 * q[0], 0.008 * q[1], 0.0])
+        T = make_transform(np.eye(3), ad.p_hat + 0.1 * z)
+        e = port - ad.p_hat
+        ad.on_force(K * (e - (z @ e) * z))
+        ad.step(T, z, DT, q)
+        d = port - ad.p_hat
+        out.append(float(np.linalg.norm(d - (z @ d) * z)))
+    return out
+
+
+def test_the_pose_map_follows_a_port_that_moves_with_the_pose() -> None:
+    # A pan at 0.2 rad/s for 2 s: the point-only integrator lags the port by about its speed
+    # (4.3 mm/s) times tau (0.1 s); the pose map learns how the port moves with the joints.
+    plain = _moving_port(_adapter(tau=0.1, max_rate=0.01, max_model=1.0), 200, 0.2)
+    mapped = _moving_port(TrocarAdapter(np.zeros(3), K, 0.1, 0.02, 0.01, 1.0, np.eye(3),
+                                        pose_scale_rad=0.01), 200, 0.2)
+    lag = 0.2 * math.hypot(0.02, 0.008) * 0.1 * (1.0 - DT / 0.1)  # the discrete ramp error
+    assert max(plain[100:]) == pytest.approx(lag, rel=0.01)
+    assert max(mapped[100:]) < 0.2 * max(plain[100:])
+    assert max(mapped) < max(plain)
+
+
+def test_the_pose_map_at_its_reference_pose_is_the_plain_integrator() -> None:
+    a = _adapter(tau=0.1, max_rate=0.01)
+    b = TrocarAdapter(np.zeros(3), K, 0.1, 0.02, 0.01, 0.001, np.eye(3), pose_scale_rad=0.01)
+    R = rpy_to_matrix([0.1, -0.2, 0.3])
+    port = np.array([0.0004, -0.0003, 0.01])
+    q = np.full(6, 0.3)
+    z = R[:, 2]
+    for _ in range(100):
+        for ad in (a, b):
+            e = port - ad.p_hat
+            ad.on_force(R.T @ (K * (e - (z @ e) * z)))
+        a.step(make_transform(R, a.p_hat + 0.1 * z), z, DT)
+        b.step(make_transform(R, b.p_hat + 0.1 * z), z, DT, q)
+        np.testing.assert_allclose(b.p_hat, a.p_hat, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="pose_scale_rad"):
+        TrocarAdapter(np.zeros(3), K, 0.1, 0.02, 0.01, 0.001, np.eye(3), pose_scale_rad=0.0)

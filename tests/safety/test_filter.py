@@ -213,3 +213,38 @@ def test_the_filter_checks_against_the_adapted_trocar(cfg: LapctlConfig) -> None
     assert flt.rcm is not None and np.array_equal(flt.rcm.p_trocar_in_base_m, p_new)
     out = ramp(flt, small, q, 60)
     np.testing.assert_allclose(out, small, atol=1e-12)  # passes against the adapted one
+
+
+def test_the_rcm_check_by_bound_gives_the_forward_kinematics_verdict(cfg: LapctlConfig) -> None:
+    """The controller's linearization plus the remainder bound: every random command gets the
+    same output as with the exact check alone; small commands need no kinematics
+    (``rcm_bounded``), large ones and those near the limit fall back to it."""
+    from lapctl.kinematics.rcm import RcmModel
+
+    la = cfg.watchdog.command_valid_for_s
+    exact = SafetyFilter.for_config(cfg, PERIOD_S, lookahead_s=la)
+    fast = SafetyFilter.for_config(cfg, PERIOD_S, lookahead_s=la)
+    model = RcmModel.from_config(cfg)
+    rng = np.random.default_rng(15)
+    q0 = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    qd_max = np.asarray(cfg.robot.qd_max_rad_s)
+    for k in range(600):
+        q = q0 + rng.normal(0.0, 0.003, q0.size)  # up to a few mm off the trocar
+        cmd = rng.uniform(-1.0, 1.0, q0.size) * qd_max * 10.0 ** rng.uniform(-2.5, 0.0)
+        st = model.state(q)
+        fast.set_rcm_linearization(q, st.lateral_m, st.J_lateral,
+                                   float(np.hypot(st.error_m, st.insertion_m)))
+        a, b = exact.apply(cmd, q), fast.apply(cmd, q)
+        np.testing.assert_array_equal(a, b, err_msg=str(k))
+        assert exact.last_flags == fast.last_flags
+    assert fast.counters["rcm_refused"] == exact.counters["rcm_refused"] > 10
+    assert fast.counters["rcm_bounded"] > 200  # most commands needed no kinematics
+    assert exact.counters["rcm_bounded"] == 0
+    # The linearization of other joints is not used (the next apply's q differs).
+    q = q0 + 0.01
+    st = model.state(q0)
+    fast.set_rcm_linearization(q0, st.lateral_m, st.J_lateral, 0.1)
+    n = fast.counters["rcm_bounded"]
+    fast.reset()
+    fast.apply(np.full(q0.size, 1e-3), q)
+    assert fast.counters["rcm_bounded"] == n
