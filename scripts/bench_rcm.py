@@ -13,7 +13,7 @@ the QP is active in fewer cycles), so the script also times the QP alone on the 
 controller runs; the reference ``build_qp`` beside it) and solved (DAQP, each its own warm
 workspace) with the RCM rows and cost and without them, alternately,
 plus the per-cycle RCM kinematics outside the QP (the RCM state from the camera Jacobian, the
-safety filter's forward kinematics).
+safety filter's check: the linearization's bound, nearly every cycle, or its forward kinematics).
 """
 
 from __future__ import annotations
@@ -82,18 +82,24 @@ def paired(cfg: LapctlConfig, preset: str, cycles: int, repeats: int = 3) -> dic
                 t[f"ref_build_{v}"].append(t3 - t2)
     model, rcm = ctl.model, RcmModel.from_config(cfg, ctl.model.arm)
     q = np.asarray(cfg.robot.q_home_rad, dtype=float)
-    for k in ("jac_rcm", "jac_none", "rcm_state", "filter_fk"):
+    for k in ("jac_rcm", "jac_none", "rcm_state", "filter_fk", "filter_bound"):
         t[k] = []
+    dq = np.full(q.size, 1e-3)  # a command of 0.12 rad/s summed over the joints, held 50 ms
     for _ in range(3000):
         t0 = time.perf_counter()
         T, J_b, _ = model.camera_jacobians(q)
         t1 = time.perf_counter()
         model.camera_jacobian(q)
         t2 = time.perf_counter()
-        rcm.state_from_pose(T, J_b)
+        st = rcm.state_from_pose(T, J_b)
         t3 = time.perf_counter()
         rcm.error(q)
         t4 = time.perf_counter()
+        # What the filter runs instead of its forward kinematics when the bound suffices.
+        e_lin = st.lateral_m + st.J_lateral @ dq
+        float(np.sqrt(e_lin @ e_lin)) + rcm.remainder_bound_m(q, dq, 0.1)
+        t5 = time.perf_counter()
+        t["filter_bound"].append(t5 - t4)
         t["jac_rcm"].append(t1 - t0)
         t["jac_none"].append(t2 - t1)
         t["rcm_state"].append(t3 - t2)
@@ -103,8 +109,9 @@ def paired(cfg: LapctlConfig, preset: str, cycles: int, repeats: int = 3) -> dic
     a = [out[f"{s}_rcm"]["p50"] for s in ("build", "solve")]
     b = [out[f"{s}_none"]["p50"] for s in ("build", "solve")]
     out["qp_p50_extra_us"] = sum(a) - sum(b)
+    # The filter's check by the bound (nearly every cycle, filter counter rcm_bounded).
     out["kinematics_p50_extra_us"] = (out["jac_rcm"]["p50"] - out["jac_none"]["p50"]
-                                      + out["rcm_state"]["p50"] + out["filter_fk"]["p50"])
+                                      + out["rcm_state"]["p50"] + out["filter_bound"]["p50"])
     return out
 
 
@@ -132,7 +139,9 @@ def main() -> None:
               f"{d['ref_build_rcm']['p50']:.1f} vs {d['ref_build_none']['p50']:.1f}), solve p50 {d['solve_rcm']['p50']:.1f} vs "
               f"{d['solve_none']['p50']:.1f}; QP extra {d['qp_p50_extra_us']:.1f} us; RCM "
               f"kinematics extra {d['kinematics_p50_extra_us']:.1f} us (state "
-              f"{d['rcm_state']['p50']:.1f}, filter FK {d['filter_fk']['p50']:.1f})")
+              f"{d['rcm_state']['p50']:.1f}, filter by the bound {d['filter_bound']['p50']:.1f}; "
+              f"its forward kinematics, when the bound does not suffice, "
+              f"{d['filter_fk']['p50']:.1f})")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(res, fh, indent=1)

@@ -566,9 +566,18 @@ class Controller:
             B = rcm_st.basis
             if self._d_ref_mm is None:  # the insertion autonomy starts at is the one held
                 self._d_ref_mm = 1e3 * rcm_st.insertion_m
+            J_lat, J_ins = rcm_st.J_lateral, rcm_st.J_insertion
+            J_pt = None if self.trocar_adapter is None else self.trocar_adapter.point_jacobian()
+            if J_pt is not None:
+                # The adapted point moves with the pose (the pose map): e = (I - z z^T)(p_t - p_c)
+                # and d = -z^T (p_t - p_c) gain its rate, so the plan follows the moving point.
+                z = rcm_st.axis
+                zJ = z @ J_pt
+                J_lat = J_lat + (J_pt - z[:, None] * zJ[None, :])
+                J_ins = J_ins - zJ
             rcm_lin = RcmLinearization(
-                e0_mm=1e3 * (B.T @ rcm_st.lateral_m), J_mm=1e3 * (B.T @ rcm_st.J_lateral),
-                d0_mm=1e3 * rcm_st.insertion_m, Jd_mm=1e3 * rcm_st.J_insertion,
+                e0_mm=1e3 * (B.T @ rcm_st.lateral_m), J_mm=1e3 * (B.T @ J_lat),
+                d0_mm=1e3 * rcm_st.insertion_m, Jd_mm=1e3 * J_ins,
                 d_ref_mm=self._d_ref_mm,
             )
         x = VpcInputs(

@@ -179,22 +179,18 @@ class RcmModel:
     def state_from_pose(self, T_camera_in_base: Array, J_b: Array) -> RcmState:
         """:meth:`state` from the camera pose and its base-frame Jacobian ``[J_v; J_w]`` (6, n)."""
         R = T_camera_in_base[:3, :3]
-        p_c = T_camera_in_base[:3, 3]
         z = R @ self.axis_in_camera
-        w = self.p_trocar_in_base_m - p_c
+        w = self.p_trocar_in_base_m - T_camera_in_base[:3, 3]
         zw = float(z @ w)
         e = w - zw * z
+        # [z]x from three floats (np.cross and row-by-row products cost more than the rest).
+        z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
+        S = np.array([[0.0, -z2, z1], [z2, 0.0, -z0], [-z1, z0, 0.0]])
         Jv, Jw = J_b[:3], J_b[3:]
-        # [z]x J_w written out (np.cross and a skew matrix cost more than the rest here).
-        zx_Jw = np.empty_like(Jw)
-        zx_Jw[0] = z[1] * Jw[2] - z[2] * Jw[1]
-        zx_Jw[1] = z[2] * Jw[0] - z[0] * Jw[2]
-        zx_Jw[2] = z[0] * Jw[1] - z[1] * Jw[0]
-        zJv = z @ Jv
-        wzJw = w @ zx_Jw
-        J_e = zw * zx_Jw - Jv
-        J_e += z[:, None] * (zJv + wzJw)[None, :]
-        J_d = zJv + wzJw
+        J_d = z @ Jv + (w @ S) @ Jw           # z^T J_v + w^T [z]x J_w
+        J_e = (zw * S) @ Jw
+        J_e -= Jv
+        J_e += z[:, None] * J_d[None, :]       # -J_v + ((z^T w) I + z w^T) [z]x J_w, regrouped
         return RcmState(e, -zw, z, R @ self.basis_in_camera, J_e, J_d)
 
 

@@ -119,6 +119,13 @@ class TrocarAdapter:
         self.state = "held"
         self.why = why
 
+    def point_jacobian(self) -> Array | None:
+        """``d p_hat / d q`` (3, n) [m/rad] of the pose map (None without one, or before its
+        first update)."""
+        if self._G is None or self.pose_scale is None:
+            return None
+        return self._G / self.pose_scale
+
     def snapshot(self) -> dict[str, object]:
         """The ``trocar`` part of the daemon's status: point [m], offset [mm], state, counters."""
         return {
