@@ -69,6 +69,30 @@ def tips_table(summary: dict[str, Any]) -> str | None:
     return "\n".join(lines)
 
 
+#: The trocar's columns (issue 15): the simulated port's displacement by the TRUE shaft, the
+#: controller's model error at the reported joints, the insertion's largest change [mm].
+_TROCAR_COLUMNS = [
+    ("rcm_error_max_mm", "true RCM max [mm]"),
+    ("rcm_error_rms_mm", "true RCM rms [mm]"),
+    ("rcm_model_error_max_mm", "model RCM max [mm]"),
+    ("insertion_change_max_mm", "insertion change max [mm]"),
+]
+
+
+def trocar_table(summary: dict[str, Any]) -> str | None:
+    """The RCM error per strategy (None when no run had a trocar: every value 0 or missing)."""
+    rows = summary["strategies"]
+    if not any(math.isfinite(s.get(k, {}).get("mean", math.nan)) and s[k]["mean"] > 0.0
+               for s in rows.values() for k, _ in _TROCAR_COLUMNS):
+        return None
+    heads = ["strategy"] + [h for _, h in _TROCAR_COLUMNS]
+    lines = ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    for name, stats in rows.items():
+        cells = [name] + [_cell(stats.get(k), "{:.3f}", 1.0) for k, _ in _TROCAR_COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def results_markdown(summary: dict[str, Any], scenario_description: str = "") -> str:
     """``results.md``: title, what was run, and the table."""
     out = [
@@ -88,6 +112,11 @@ def results_markdown(summary: dict[str, Any], scenario_description: str = "") ->
     if tt is not None:
         out += ["Every instrument tip on its own (true positions) and the true midpoint of the tips:",
                 "", tt, ""]
+    rt = trocar_table(summary)
+    if rt is not None:
+        out += ["The trocar: the simulated port's displacement by the true shaft (RCM error), "
+                "the controller's own model of it, and the insertion's largest change:",
+                "", rt, ""]
     return "\n".join(out)
 
 

@@ -43,6 +43,12 @@ def test_eval_json_stdout(tmp_path: Path) -> None:
     assert "gp_explained" in doc["strategies"]["visionsafe_enhanced"]
     assert "gp_explained" not in doc["strategies"]["classical"]
     assert "| gp_explained |" in table
+    # The trocar (the default UR5e holds its scope in one): the RCM error per preset.
+    assert "| strategy | true RCM max [mm] | true RCM rms [mm] | model RCM max [mm] |" in table
+    for name, stats in doc["strategies"].items():
+        row = next(line for line in table.splitlines()
+                   if line.startswith(f"| {name} |") and line.count("|") == 6)
+        assert f"{stats['rcm_error_max_mm']['mean']:.3f}" in row
     for png in ("image_paths.png", "mac.png", "h_sigma.png", "gp_truth.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "eval paper-sim" in p.stderr  # the progress bar
