@@ -117,6 +117,10 @@ class SimRunner:
         self._seq_js, self._seq_kp = Sequencer(), Sequencer()
         self._seq_inst, self._seq_tgt = Sequencer(), Sequencer()
         self._seq_ft = Sequencer()
+        # Only for a trocar adaptation (its config's robot.trocar.adapt; a standalone
+        # `lapctl sim` needs it in its own config too): nobody else reads in/wrench.
+        tr = cfg.robot.trocar
+        self._publish_ft = tr is not None and tr.adapt is not None
         self.wrenches_published = 0
         self._zero = np.zeros(self.n)
         # (qd, valid_until_ns) replaced as one tuple: atomic under the GIL, no lock needed.
@@ -247,7 +251,7 @@ class SimRunner:
         js = encode_joint_state(obs.q_rad, obs.qd_rad_s, seq=self._seq_js(), stamp_ns=now_ns)
         self.latest_js = (self.latest_js[0] + 1, js)
         self._pub_js.put(js)
-        if obs.wall_force_in_flange_n is not None:
+        if self._publish_ft and obs.wall_force_in_flange_n is not None:
             self._pub_ft.put(encode_wrench(obs.wall_force_in_flange_n, seq=self._seq_ft(),
                                            stamp_ns=now_ns))
             self.wrenches_published += 1
