@@ -119,8 +119,8 @@ class SimRunner:
         self._seq_ft = Sequencer()
         # Only for a trocar adaptation (its config's robot.trocar.adapt; a standalone
         # `lapctl sim` needs it in its own config too): nobody else reads in/wrench.
-        tr = cfg.robot.trocar
-        self._publish_ft = tr is not None and tr.adapt is not None
+        trocar = cfg.robot.trocar
+        self._publish_ft = trocar is not None and trocar.adapt is not None
         self.wrenches_published = 0
         self._zero = np.zeros(self.n)
         # (qd, valid_until_ns) replaced as one tuple: atomic under the GIL, no lock needed.
