@@ -251,8 +251,9 @@ class ControllerConfig(Strict):
     # What widens the barrier margin beta sigma_s (EQhs, EQcov) and the chance rows' kappa_s
     # sigma_s: "gp" = the GP's posterior variance and the process noise along the horizon
     # (Sigma_0 = 0); "estimate_and_gp" = also the filter's covariance at the start (Sigma_0 =
-    # the Kalman position covariance; the tips' own for their barriers).
-    margin_source: Literal["gp", "estimate_and_gp"] = "estimate_and_gp"
+    # the Kalman position covariance; the tips' own for their barriers). docs/results.md,
+    # issue 14 session 4, measured why "gp" is the default.
+    margin_source: Literal["gp", "estimate_and_gp"] = "gp"
     p_s: Probability = 0.95
     p_u: Probability = 0.95
     # Calibrated std of joint velocity execution [rad/s] (EQcc_input sigma_u).
