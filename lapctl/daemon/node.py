@@ -290,7 +290,7 @@ class Daemon:
         end_ns = None if duration_s is None else time.monotonic_ns() + int(duration_s * 1e9)
         while not self._stop.is_set():
             tick = clock.wait(self._frame_event)
-            if end_ns is not None and tick.start_ns >= end_ns:
+            if end_ns is not None and clock.past_end(tick, end_ns):
                 break
             self.cycle(tick)
 

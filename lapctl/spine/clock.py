@@ -145,3 +145,13 @@ class FixedRateClock:
         self._last_start_ns = now
         self._next_ns = deadline + period
         return t
+
+    def past_end(self, tick: Tick, end_ns: int) -> bool:
+        """True when ``tick`` belongs to a deadline at or after ``end_ns`` (the end of a run
+        of fixed length: not to be run). The deadlines its wait skipped at or after the end
+        are then taken out of :attr:`skipped`, so every deadline before the end is either a
+        tick run or counted skipped, exactly (a stall over the end skipped some past it)."""
+        if tick.deadline_ns < end_ns:
+            return False
+        self.skipped -= min(tick.missed, (tick.deadline_ns - end_ns) // self.period_ns)
+        return True

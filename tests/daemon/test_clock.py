@@ -165,3 +165,31 @@ def test_frame_aligned_ticks_start_at_a_frame_within_the_wait_and_keep_one_tick_
 def test_frame_wait_must_be_below_the_period() -> None:
     with pytest.raises(ValueError):
         FixedRateClock(0.01, frame_wait_s=0.01)
+
+
+@pytest.mark.parametrize("stall_ms", [0, 35, 75, 240])
+@pytest.mark.parametrize("stall_before_end_ms", [5, 25, 60])
+def test_a_run_of_fixed_length_accounts_every_period_before_its_end(
+        stall_ms: int, stall_before_end_ms: int) -> None:
+    """The daemon's ``--duration`` loop: every deadline before the end either ran a tick or is
+    counted skipped, exactly, also when a stall runs over the end (its skipped deadlines past
+    the end are not the run's)."""
+    ft = FakeTime(latency_ns=50_000)
+    clk = FixedRateClock(0.01, time_ns=ft.time_ns, sleep=ft.sleep)
+    clk.start()
+    t0 = ft.now
+    end = t0 + 1_000 * MS  # 100 periods
+    stall_at = end - stall_before_end_ms * MS
+    ran = 0
+    stalled = False
+    while True:
+        tick = clk.wait()
+        if clk.past_end(tick, end):
+            break
+        ran += 1
+        ft.now += 2 * MS
+        if not stalled and ft.now >= stall_at:
+            ft.now += stall_ms * MS
+            stalled = True
+    assert ran + clk.skipped == 100, (ran, clk.skipped)
+    assert ran >= 100 - stall_ms // 10 - 1
