@@ -62,23 +62,32 @@ def test_a_30_s_daemon_recording_replays_to_the_same_commands(
     bit for bit, and the same supervisor state at every tick."""
     cfg = write_config(tmp_path)
     summary_path = tmp_path / "summary.json"
+    log_path = tmp_path / "daemon.log"
+    log = log_path.open("w")
     d = subprocess.Popen(
         [sys.executable, "-m", "lapctl", "run", "--config", str(cfg), "--duration", "30",
          "--enable", "--quiet", "--summary-json", str(summary_path)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
+        stdout=log, stderr=subprocess.STDOUT, text=True)
     replies = []
     try:
+        # The script's times count from the loop's start (as --duration does), not from the
+        # process's: start-up (imports, numba's kernels) takes seconds on a busy machine.
+        deadline = time.monotonic() + 120
+        while "daemon up" not in log_path.read_text():
+            assert d.poll() is None and time.monotonic() < deadline, log_path.read_text()
+            time.sleep(0.05)
+        t0 = time.monotonic()
         for at, args in CTL_SCRIPT:
             time.sleep(max(0.0, at - (time.monotonic() - t0)))
             c = subprocess.run([sys.executable, "-m", "lapctl", "ctl", *args, "--config", str(cfg),
                                 "--timeout", "10"], capture_output=True, text=True, timeout=60)
             replies.append((args, c.returncode, c.stdout + c.stderr))
-        _, err = d.communicate(timeout=120)
+        d.wait(timeout=120)
     finally:
         if d.poll() is None:
             d.kill()
-    assert d.returncode == 0, err[-2000:]
+        log.close()
+    assert d.returncode == 0, log_path.read_text()[-2000:]
     # Answered and not refused (a load-induced fault before the e-stop is fine: the e-stop and
     # the reset work from any state, the enable after the reset from idle).
     assert all(rc == 0 for _, rc, _ in replies[:4]), replies
