@@ -197,15 +197,11 @@ class TrocarAdapter:
                 return self.p_hat  # moving further off the shaft the arm does not follow
         d = p - self.p_config
         nd = float(np.sqrt(d @ d))
-        if nd > self.max_offset:
+        clamped = nd > self.max_offset
+        if clamped:
             p = self.p_config + d * (self.max_offset / nd)
             self.clamped += 1
-            if phi is not None:  # the map keeps its last in-bound state
-                self.p_hat = p
-                self.updates += 1
-                self.state, self.why = "adapting", ""
-                return p
-        if phi is not None:
+        if phi is not None and not clamped:  # clamped, the map keeps its last in-bound state
             self._p0, self._G = p0, G
         self.p_hat = p
         self.updates += 1
