@@ -26,9 +26,10 @@ import zenoh
 from hw_adapters.base import Adapter, Array
 from lapctl.config.models import LapctlConfig, PositiveFloat, Strict
 from lapctl.exceptions import AdapterError, LapctlError
+from lapctl.messages import KeypointFrame
 from lapctl.net.session import open_session
 from lapctl.spine.clock import FixedRateClock
-from lapctl.spine.report import fov_margin_px, inside_fov
+from lapctl.spine.fov import fov_margin_px, inside_fov
 from lapctl.wire.decode import decode_joint_velocity
 from lapctl.wire.encode import (
     Sequencer,
@@ -40,7 +41,6 @@ from lapctl.wire.encode import (
 )
 from lapctl.wire.keys import keys, root_for
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import KeypointFrame
 
 _log = logging.getLogger("lapctl.sim")
 

@@ -55,9 +55,11 @@ def main() -> int:
     from hw_adapters.registry import load_adapter
     from lapctl.config import load_config
     from lapctl.controller import Controller
-    from lapctl.daemon import Daemon, FixedRateClock, Ring, StageTimes
+    from lapctl.daemon import Daemon
     from lapctl.daemon.app import limit_blas_threads
     from lapctl.net import open_session
+    from lapctl.spine.clock import FixedRateClock
+    from lapctl.spine.timings import Ring, StageTimes
 
     limit_blas_threads()
     if args.switch_interval_us is not None:

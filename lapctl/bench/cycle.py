@@ -26,9 +26,9 @@ from lapctl.bench.scene import CircleScene, SceneLoop
 from lapctl.bench.stats import summary_us
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
+from lapctl.messages import CycleStatus
 from lapctl.vpc.problem import QP
 from lapctl.vpc.solvers import Workspace, make_workspace
-from lapctl.wire.messages import CycleStatus
 
 Array = NDArray[np.float64]
 

@@ -382,7 +382,7 @@ _SENTINEL = 2**40
 
 def scene_frame_now(scene: CircleScene, q: Any) -> Any:
     """One keypoint frame of the scene at the tip's current position, stamped now."""
-    from lapctl.wire.messages import Keypoint, KeypointFrame
+    from lapctl.messages import Keypoint, KeypointFrame
 
     now = time.time_ns()
     s_px, d = scene.eye.project_base_point(q, scene.tip_in_base_m(0.0))

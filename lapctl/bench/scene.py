@@ -18,9 +18,9 @@ from numpy.typing import NDArray
 
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
+from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.spine import ControllerPort, InProcessArm, Tick, TickResult
 from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
-from lapctl.wire.messages import Keypoint, KeypointFrame
 
 Array = NDArray[np.float64]
 

@@ -9,7 +9,7 @@ import sys
 import time
 from typing import Any
 
-from lapctl.daemon.status import status_line, summary_text
+from lapctl.spine.report import status_line, summary_text
 
 NAME = "run"
 HELP = "run the controller daemon (default: the in-process simulator, configs/sim.toml)"

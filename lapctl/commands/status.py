@@ -27,8 +27,8 @@ def run(args: argparse.Namespace) -> int:
     import zenoh
 
     from lapctl.daemon.app import client_endpoints, connect_hint, load, open_client
-    from lapctl.daemon.status import status_line
     from lapctl.exceptions import DecodeError
+    from lapctl.spine.report import status_line
     from lapctl.wire import decode_status, keys, root_for
 
     cfg, _, _ = load(args.config)

@@ -2,7 +2,7 @@
 
 from lapctl.controller.controller import Controller, params_for
 from lapctl.controller.types import CycleOutput
-from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
+from lapctl.messages import CycleStatus, Keypoint, KeypointFrame, Target
 
 __all__ = [
     "Controller",

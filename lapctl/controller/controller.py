@@ -24,6 +24,7 @@ from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.horizon import gp_horizon
 from lapctl.kinematics.rcm import RcmModel, RcmState
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
+from lapctl.messages import CycleStatus, KeypointFrame, Target
 from lapctl.vpc.build import build_qp, structure
 from lapctl.vpc.constraints import tip_cbf_rows
 from lapctl.vpc.lean import QpBuilder
@@ -31,7 +32,6 @@ from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import Preset, get_preset
 from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, TipInputs, VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
-from lapctl.wire.messages import CycleStatus, KeypointFrame, Target
 
 Array = NDArray[np.float64]
 _ZERO_TOL = 1e-12

@@ -1,4 +1,4 @@
-"""The controller cycle's result. The message types it consumes live in :mod:`lapctl.wire.messages`
+"""The controller cycle's result. The message types it consumes live in :mod:`lapctl.messages`
 (the one home of message types); they are re-exported here for existing imports."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
+from lapctl.messages import CycleStatus, Keypoint, KeypointFrame, Target
 
 Array = NDArray[np.float64]
 

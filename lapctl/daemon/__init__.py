@@ -1,26 +1,8 @@
-"""The daemon: mailboxes, fixed-rate clock, stage timings, the node, sd_notify, stall watchdog."""
+"""The daemon: Zenoh entities around the shared tick (:mod:`lapctl.spine`), sd_notify, the stall
+watchdog. The clock, mailboxes and timings live in :mod:`lapctl.spine`."""
 
-from lapctl.daemon.clock import FixedRateClock, Tick
-from lapctl.daemon.mailbox import Mailbox
-from lapctl.daemon.node import KEYPOINT_RING, ControllerLike, Daemon, RecorderHook
+from lapctl.daemon.node import Daemon
 from lapctl.daemon.sdnotify import Notifier
 from lapctl.daemon.stall import StallWatchdog
-from lapctl.daemon.status import status_line, summary_text
-from lapctl.daemon.timings import STAGES, Ring, StageTimes
 
-__all__ = [
-    "KEYPOINT_RING",
-    "STAGES",
-    "ControllerLike",
-    "Daemon",
-    "FixedRateClock",
-    "Mailbox",
-    "Notifier",
-    "RecorderHook",
-    "Ring",
-    "StageTimes",
-    "StallWatchdog",
-    "Tick",
-    "status_line",
-    "summary_text",
-]
+__all__ = ["Daemon", "Notifier", "StallWatchdog"]

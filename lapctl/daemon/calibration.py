@@ -28,8 +28,8 @@ import numpy as np
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.kinematics.rcm import RcmModel
-from lapctl.spine.report import fov_margin_px
-from lapctl.wire.messages import CycleStatus
+from lapctl.messages import CycleStatus
+from lapctl.spine.fov import fov_margin_px
 
 Array = np.ndarray
 

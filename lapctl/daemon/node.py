@@ -9,7 +9,7 @@ logged at most once a second.
 
 Inputs arrive on ``RingChannel`` handlers polled at the start of the tick (callbacks would run
 on Zenoh's threads and contend for the GIL with the loop); ``in/keypoints`` has a ring of
-:data:`lapctl.spine.KEYPOINT_RING` (a full FIFO would block Zenoh's receive thread, a ring drops
+:data:`lapctl.spine.inputs.INPUT_RING` (a full FIFO would block Zenoh's receive thread, a ring drops
 the oldest and a flood costs at most that many decodes a tick).
 """
 
@@ -31,13 +31,13 @@ from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.daemon.sdnotify import Notifier
 from lapctl.daemon.stall import StallWatchdog
+from lapctl.messages import CtlReply, Deadman, InstrumentTips, JointState
 from lapctl.safety import SafetyFilter, Supervisor, SupervisorState, Transition
 from lapctl.safety.estop_input import ESTOP_RING, EstopInput
 from lapctl.security.audit import AuditLog, Caller
 from lapctl.security.ctlguard import CtlGate, GuardLimits
-from lapctl.spine import KEYPOINT_RING, Tick, TickResult
-from lapctl.spine.clock import FixedRateClock
-from lapctl.spine.clock import Tick as ClockTick
+from lapctl.spine import Tick, TickResult
+from lapctl.spine.clock import ClockTick, FixedRateClock
 from lapctl.spine.inputs import INPUT_BUDGET_NS, INPUT_RING, channels
 from lapctl.spine.mailbox import Mailbox
 from lapctl.spine.ports import ControllerPort, RecorderPort
@@ -51,7 +51,6 @@ from lapctl.wire.encode import (
     encode_telemetry,
 )
 from lapctl.wire.keys import keys, root_for
-from lapctl.wire.messages import CtlReply, Deadman, InstrumentTips, JointState
 
 _log = logging.getLogger("lapctl.daemon")
 
@@ -59,10 +58,6 @@ _log = logging.getLogger("lapctl.daemon")
 #: (issue 11: a ring of 8 and 4 a tick let a flood starve every legitimate request).
 CTL_PER_TICK = 32
 CTL_RING = 64
-
-#: Kept for existing imports: the tick's ports.
-ControllerLike = ControllerPort
-RecorderHook = RecorderPort
 
 
 class Daemon:
@@ -579,4 +574,4 @@ class Daemon:
         return out
 
 
-__all__ = ["KEYPOINT_RING", "ControllerLike", "Daemon", "RecorderHook"]
+__all__ = ["Daemon"]

@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from lapctl.spine.report import fov_margin_px as _margin
-from lapctl.spine.report import inside_fov as _inside
+from lapctl.spine.fov import fov_margin_px as _margin
+from lapctl.spine.fov import inside_fov as _inside
 
 Array = NDArray[np.float64]
 

@@ -23,6 +23,7 @@ from lapctl.controller.types import CycleOutput
 from lapctl.eval import metrics as m
 from lapctl.eval.parallel import run_all
 from lapctl.exceptions import ConfigError
+from lapctl.messages import CycleStatus, KeypointFrame
 from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
@@ -34,7 +35,6 @@ from lapctl.wire.encode import (
     encode_target,
     encode_wrench,
 )
-from lapctl.wire.messages import CycleStatus, KeypointFrame
 
 Array = NDArray[np.float64]
 

@@ -259,7 +259,7 @@ class ResidualGP:
         # Prior mean m(z): zero, or "lag": minus the withheld image velocity -J_s (u - qd) read
         # from the inputs e_u_f, e_v_f (what a lag does to the image motion to first order, from
         # the encoders); the GP learns y - m(z).
-        self._mean_cols: Array | None = None
+        self._mean_cols: NDArray[np.intp] | None = None
         if cfg.prior_mean == "lag":
             if "e_u_f" not in names or "e_v_f" not in names:
                 raise LapctlError("gp.prior_mean = 'lag' needs 'lag_image' among gp.features")

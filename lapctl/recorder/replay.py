@@ -30,8 +30,7 @@ import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
-from lapctl.spine import InProcessArm
-from lapctl.spine import Tick as SpineTick
+from lapctl.spine import InProcessArm, Tick
 
 from .schemas import CH_COMMAND, CH_CYCLE, CH_IN_PREFIX, CH_STATE
 
@@ -39,7 +38,7 @@ Record = tuple[str, int, Any]
 
 
 @dataclass
-class Tick:
+class RecordedTick:
     """One daemon tick of a recording.
 
     ``events``: its ``in/*``, ``ctl`` and ``state`` records in file order; ``command``: the
@@ -73,14 +72,14 @@ def _cycle_index(msg: Any) -> int | None:
 _TICK_CHANNELS = frozenset((CH_COMMAND, CH_CYCLE, CH_STATE, "ctl"))
 
 
-def ticks(records: Iterable[Record]) -> Iterator[Tick]:
+def ticks(records: Iterable[Record]) -> Iterator[RecordedTick]:
     """Group recorded messages into ticks (see the module docstring for the order).
 
     A ``cycle`` record belongs to the command just before it when their ``cycle`` indexes
     agree; a ``cycle`` with no command of its own is a tick whose command was lost (a cycle
     error). Records after the last command form a last tick without command or cycle.
     """
-    cur = Tick(None)
+    cur = RecordedTick(None)
     waiting = False  # cur has its command: the next record may be its cycle
     for ch, stamp, msg in records:
         if not (ch in _TICK_CHANNELS or ch.startswith(CH_IN_PREFIX)):
@@ -92,10 +91,10 @@ def ticks(records: Iterable[Record]) -> Iterator[Tick]:
             if ch == CH_CYCLE and _cycle_index(msg) == cur.index:
                 cur.cycle = msg
                 yield cur
-                cur = Tick(None)
+                cur = RecordedTick(None)
                 continue
             yield cur
-            cur = Tick(None)
+            cur = RecordedTick(None)
         if ch == CH_COMMAND and isinstance(msg, dict):
             cur.index = _cycle_index(msg)
             cur.command = msg
@@ -105,7 +104,7 @@ def ticks(records: Iterable[Record]) -> Iterator[Tick]:
             cur.index = _cycle_index(msg)
             cur.cycle = msg
             yield cur
-            cur = Tick(None)
+            cur = RecordedTick(None)
         elif ch.startswith(CH_IN_PREFIX) or ch in (CH_STATE, "ctl"):
             cur.events.append((ch, stamp, msg))
     if waiting or cur.events or cur.cycle is not None:
@@ -229,7 +228,7 @@ class Replayer:
         self._send_ns = 0
         self._stop_reads: list[int] = []
         self._stops_last = 0
-        self.spine = SpineTick(cfg, controller=self.ctrl, adapter=self.adapter,
+        self.spine = Tick(cfg, controller=self.ctrl, adapter=self.adapter,
                                clock=lambda: self._send_ns, stop_count=self._recorded_stops)
         self.report = ReplayReport(
             controller=Divergence(tolerance_rad_s), command=Divergence(tolerance_rad_s)
@@ -246,13 +245,13 @@ class Replayer:
         """The replayed tick's safety filter."""
         return self.spine.filter
 
-    def run(self, recorded_ticks: Iterable[Tick]) -> ReplayReport:
+    def run(self, recorded_ticks: Iterable[RecordedTick]) -> ReplayReport:
         """Replay every tick; the report is also kept in ``self.report``."""
         for t in recorded_ticks:
             self.tick(t)
         return self.report
 
-    def tick(self, t: Tick) -> None:
+    def tick(self, t: RecordedTick) -> None:
         """Replay one tick: its inputs and requests in order, then the tick and the comparisons."""
         rep = self.report
         rep.ticks += 1
@@ -345,15 +344,6 @@ class Replayer:
             rep.inputs_refused += 1
         else:
             rep.inputs_fed += 1
-
-
-def _vector(x: Any, n: int) -> np.ndarray:
-    """``x`` as a float vector of ``n`` entries; zeros when it is not one."""
-    try:
-        v = np.asarray(x, dtype=float)
-    except (TypeError, ValueError):
-        return np.zeros(n)
-    return v if v.shape == (n,) else np.zeros(n)
 
 
 def default_controller(cfg: LapctlConfig) -> Controller:

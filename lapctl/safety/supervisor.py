@@ -43,8 +43,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from lapctl.config.models import WatchdogConfig
+from lapctl.messages import CycleStatus
 from lapctl.safety.states import Reason, SupervisorState, Transition
-from lapctl.wire.messages import CycleStatus
 
 _S = SupervisorState
 _log = logging.getLogger("lapctl.safety")

@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from lapctl.exceptions import LapctlError
+from lapctl.messages import CtlReply, CtlRequest
 from lapctl.security.audit import AuditLog, Caller, caller_from_links
 from lapctl.wire.admit import check_size
 from lapctl.wire.decode import decode_ctl_request
 from lapctl.wire.encode import Sequencer, encode_ctl_reply
-from lapctl.wire.messages import CtlReply, CtlRequest
 
 log = logging.getLogger("lapctl.ctl")
 
@@ -170,7 +170,7 @@ class CtlGate:
     always audited; refusals one line per (caller, reason) per second with the count of those
     left out (:class:`AuditThrottle`). Never raises.
 
-    ``handle`` returns the :class:`lapctl.wire.messages.CtlReply`; ``state()`` gives
+    ``handle`` returns the :class:`lapctl.messages.CtlReply`; ``state()`` gives
     ``(state, strategy)`` for the replies to refused requests.
     """
 

@@ -26,6 +26,7 @@ from lapctl.exceptions import ConfigError
 from lapctl.kinematics.pivot import PivotEstimate, calibrate_trocar, simulate_pivots
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.transforms import invert_transform
+from lapctl.messages import Keypoint, KeypointFrame, Target
 from lapctl.sim.paths import ScriptedPath, TipPath
 from lapctl.sim.replay import csv_path, endovis_path
 from lapctl.sim.scenario import (
@@ -36,7 +37,6 @@ from lapctl.sim.scenario import (
     ScriptedInstrument,
 )
 from lapctl.sim.trocar import BodyWallModel, sim_trocar
-from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 Array = NDArray[np.float64]
 

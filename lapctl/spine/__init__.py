@@ -4,22 +4,62 @@
 - :mod:`~lapctl.spine.inputs`: the input mailboxes and what each message does
 - :mod:`~lapctl.spine.ports`: the controller, adapter, recorder and clock it needs, and
   :class:`~lapctl.spine.ports.InProcessArm` (the robot of the in-process runners)
-- :mod:`~lapctl.spine.report`: "inside the FoV", the FoV tally, status and summary
+- :mod:`~lapctl.spine.fov`: "inside the FoV" and the FoV tally (a leaf: numpy only)
+- :mod:`~lapctl.spine.report`: status and summary
 - :mod:`~lapctl.spine.mailbox`, :mod:`~lapctl.spine.clock`, :mod:`~lapctl.spine.timings`,
   :mod:`~lapctl.spine.records`: the pieces (latest-value mailbox, fixed-rate clock, stage
   timings, the records of one tick)
+
+The names below are imported lazily (PEP 562): ``import lapctl.spine.fov`` from the simulator
+or the view does not load the tick, the safety filter and the controller.
 """
 
-from lapctl.spine.clock import FixedRateClock
-from lapctl.spine.inputs import CHANNELS, KEYPOINT_RING, Inputs
-from lapctl.spine.mailbox import Mailbox
-from lapctl.spine.ports import AdapterPort, Clock, ControllerPort, InProcessArm, RecorderPort
-from lapctl.spine.report import FovJudgement, FovTally, fov_margin_px, inside_fov
-from lapctl.spine.tick import Command, Tick, TickResult
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lapctl.spine.clock import FixedRateClock
+    from lapctl.spine.fov import FovJudgement, FovTally, fov_margin_px, inside_fov
+    from lapctl.spine.inputs import CHANNELS, INPUT_RING, Inputs
+    from lapctl.spine.mailbox import Mailbox
+    from lapctl.spine.ports import AdapterPort, Clock, ControllerPort, InProcessArm, RecorderPort
+    from lapctl.spine.tick import Command, Tick, TickResult
+
+_LAZY = {
+    "FixedRateClock": "lapctl.spine.clock",
+    "CHANNELS": "lapctl.spine.inputs",
+    "INPUT_RING": "lapctl.spine.inputs",
+    "Inputs": "lapctl.spine.inputs",
+    "Mailbox": "lapctl.spine.mailbox",
+    "AdapterPort": "lapctl.spine.ports",
+    "Clock": "lapctl.spine.ports",
+    "ControllerPort": "lapctl.spine.ports",
+    "InProcessArm": "lapctl.spine.ports",
+    "RecorderPort": "lapctl.spine.ports",
+    "FovJudgement": "lapctl.spine.fov",
+    "FovTally": "lapctl.spine.fov",
+    "fov_margin_px": "lapctl.spine.fov",
+    "inside_fov": "lapctl.spine.fov",
+    "Command": "lapctl.spine.tick",
+    "Tick": "lapctl.spine.tick",
+    "TickResult": "lapctl.spine.tick",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "CHANNELS",
-    "KEYPOINT_RING",
+    "INPUT_RING",
     "AdapterPort",
     "Clock",
     "Command",

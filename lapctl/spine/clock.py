@@ -28,7 +28,7 @@ class _Event(Protocol):
 
 
 @dataclass
-class Tick:
+class ClockTick:
     """One tick of :class:`FixedRateClock` (the instance is reused; copy what you keep).
 
     ``index`` counts ticks run; ``start_ns`` when this tick started; ``deadline_ns`` the deadline
@@ -82,7 +82,7 @@ class FixedRateClock:
         self._sleep = sleep
         self._next_ns: int | None = None
         self._last_start_ns: int | None = None
-        self.tick = Tick()
+        self.tick = ClockTick()
         self.skipped = 0        # deadlines skipped in total
         self.late_ticks = 0     # ticks that started more than one period late
 
@@ -96,7 +96,7 @@ class FixedRateClock:
         self._next_ns = self._time_ns() if now_ns is None else now_ns
         self._last_start_ns = None
 
-    def wait(self, early: _Event | None = None) -> Tick:
+    def wait(self, early: _Event | None = None) -> ClockTick:
         """Sleep until the next deadline (or skip missed ones) and return the tick started.
 
         ``early`` (with ``frame_wait_s`` > 0): then wait up to ``frame_wait_s`` more for it to
@@ -146,7 +146,7 @@ class FixedRateClock:
         self._next_ns = deadline + period
         return t
 
-    def past_end(self, tick: Tick, end_ns: int) -> bool:
+    def past_end(self, tick: ClockTick, end_ns: int) -> bool:
         """True when ``tick`` belongs to a deadline at or after ``end_ns`` (the end of a run
         of fixed length: not to be run). The deadlines its wait skipped at or after the end
         are then taken out of :attr:`skipped`, so every deadline before the end is either a

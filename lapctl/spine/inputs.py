@@ -4,7 +4,7 @@ Every runner (the daemon's Zenoh subscribers, the adapter's joint-state read, a 
 recording, the lockstep eval, the bench) hands raw payloads to :meth:`Inputs.offer`, so each one
 accepts and refuses exactly the same messages (the schema v1 decoders, stale / future / seq
 checks of :class:`lapctl.spine.mailbox.Mailbox`). ``in/keypoints`` is drained up to
-:data:`KEYPOINT_RING` frames a tick (the camera runs at 25-60 Hz beside a 100 Hz loop, two frames
+:data:`INPUT_RING` frames a tick (the camera runs at 25-60 Hz beside a 100 Hz loop, two frames
 can land in one tick; every frame is a Kalman measurement).
 """
 
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from lapctl.config.models import LapctlConfig
+from lapctl.messages import Deadman, Envelope, InstrumentTips, JointState, Wrench
 from lapctl.spine.mailbox import Mailbox
 from lapctl.spine.ports import ControllerPort
 from lapctl.spine.ratelog import RateLimitedLog
@@ -28,9 +29,7 @@ from lapctl.wire.decode import (
     parse_wrench,
 )
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import Deadman, Envelope, InstrumentTips, JointState, Wrench
 
-KEYPOINT_RING = 8
 #: Receive ring of every input key [messages] and what a tick drains of it at most (issue 11):
 #: under a flood of 5 kHz on a key about 50 messages land per tick and the valid stream's one
 #: must be among those read. All inputs together get at most INPUT_BUDGET_NS a tick.
@@ -143,5 +142,5 @@ class Inputs:
         return {ch: self.table[ch].mailbox.snapshot() for ch in self.channels}
 
 
-__all__ = ["CHANNELS", "INPUT_BUDGET_NS", "INPUT_RING", "KEYPOINT_RING", "Input", "Inputs",
+__all__ = ["CHANNELS", "INPUT_BUDGET_NS", "INPUT_RING", "Input", "Inputs",
            "channels", "wrench_timeout_s"]

@@ -14,11 +14,11 @@ import math
 from collections.abc import Callable
 from typing import Any, Generic, TypeVar
 
+from lapctl.messages import Envelope
 from lapctl.wire.admit import SeqTracker, SeqVerdict, check_size, check_stamp
 from lapctl.wire.decode import Msg, Parser, unpack
 from lapctl.wire.errors import RejectReason, WireDecodeError
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import Envelope
 
 T = TypeVar("T")
 

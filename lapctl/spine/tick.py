@@ -40,6 +40,7 @@ from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.exceptions import ConfigError, LapctlError
 from lapctl.kinematics.rcm import RcmModel
+from lapctl.messages import CtlReply, Envelope
 from lapctl.safety import (
     CycleCheck,
     Reason,
@@ -48,13 +49,12 @@ from lapctl.safety import (
     SupervisorState,
     Transition,
 )
+from lapctl.spine.fov import FovJudgement, FovTally, judge_fov
 from lapctl.spine.inputs import Inputs, wrench_timeout_s
 from lapctl.spine.ports import AdapterPort, Clock, ControllerPort, RecorderPort
 from lapctl.spine.ratelog import RateLimitedLog
 from lapctl.spine.records import command_message, cycle_message, state_message
-from lapctl.spine.report import FovJudgement, FovTally, judge_fov
 from lapctl.spine.timings import StageTimes
-from lapctl.wire.messages import CtlReply, Envelope
 
 Array = NDArray[np.float64]
 _log = logging.getLogger("lapctl.spine")

@@ -33,7 +33,7 @@ import foxglove.messages as fm
 
 from lapctl.config.models import LapctlConfig
 from lapctl.recorder.recorder import ChannelSpec
-from lapctl.spine.report import fov_margin_px
+from lapctl.spine.fov import fov_margin_px
 from lapctl.view.feed import LogEvent, ViewSnapshot
 
 TOPIC_IMAGE = "/lapctl/image"

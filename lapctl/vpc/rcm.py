@@ -37,14 +37,14 @@ RCM_NORMALS = np.stack([np.cos(_ANG), np.sin(_ANG)], axis=1)  # (M, 2)
 RCM_APOTHEM = float(np.cos(np.pi / RCM_SIDES))
 
 
-def rcm_steps(Np: int, Nc: int) -> Array:
+def rcm_steps(Np: int, Nc: int) -> NDArray[np.intp]:
     """Prediction steps (1-based) that carry RCM rows: 1..Nc and Np (see the module doc)."""
     return np.unique(np.r_[np.arange(1, min(Nc, Np) + 1), Np])
 
 
 @dataclass(frozen=True)
 class _RcmStructure:
-    steps: Array          # (S,) 1-based prediction steps with rows
+    steps: NDArray[np.intp]  # (S,) 1-based prediction steps with rows
     Ci: Array             # (S, Nc) dt * move-blocking counts of those steps
     A_tmpl: Array         # (S (M + 2), nx): zeros, -1 in the RCM slack's column
     lo: Array             # (S (M + 2),) all -inf

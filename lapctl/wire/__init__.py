@@ -1,5 +1,18 @@
 """Wire contract, schema version 1 (docs/wire.md): keys, msgpack encoders and decoders."""
 
+from lapctl.messages import (
+    CTL_COMMANDS,
+    SCHEMA_VERSION,
+    CtlReply,
+    CtlRequest,
+    Deadman,
+    Envelope,
+    Estop,
+    InstrumentTips,
+    JointState,
+    JointVelocityCommand,
+    Wrench,
+)
 from lapctl.wire.decode import (
     INPUT_PARSERS,
     decode_ctl_reply,
@@ -44,19 +57,6 @@ from lapctl.wire.encode import (
 from lapctl.wire.errors import RejectReason, WireDecodeError
 from lapctl.wire.keys import NODES, Keys, keys, root_for
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import (
-    CTL_COMMANDS,
-    SCHEMA_VERSION,
-    CtlReply,
-    CtlRequest,
-    Deadman,
-    Envelope,
-    Estop,
-    InstrumentTips,
-    JointState,
-    JointVelocityCommand,
-    Wrench,
-)
 
 __all__ = [
     "CTL_COMMANDS",

@@ -15,20 +15,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from lapctl.wire.errors import RejectReason, WireDecodeError
-from lapctl.wire.limits import (
-    INT63_MAX,
-    MAX_ARRAY_LEN,
-    MAX_ID_LEN,
-    MAX_MAP_LEN,
-    MAX_PAYLOAD_BYTES,
-    MAX_POINTS,
-    MAX_STR_LEN,
-    MAX_TIPS,
-    UINT64_MAX,
-    WireLimits,
-)
-from lapctl.wire.messages import (
+from lapctl.messages import (
     CTL_COMMANDS,
     SCHEMA_VERSION,
     CtlReply,
@@ -43,6 +30,19 @@ from lapctl.wire.messages import (
     KeypointFrame,
     Target,
     Wrench,
+)
+from lapctl.wire.errors import RejectReason, WireDecodeError
+from lapctl.wire.limits import (
+    INT63_MAX,
+    MAX_ARRAY_LEN,
+    MAX_ID_LEN,
+    MAX_MAP_LEN,
+    MAX_PAYLOAD_BYTES,
+    MAX_POINTS,
+    MAX_STR_LEN,
+    MAX_TIPS,
+    UINT64_MAX,
+    WireLimits,
 )
 
 Msg = dict[str, Any]

@@ -12,8 +12,8 @@ from typing import Any
 import msgpack
 import numpy as np
 
+from lapctl.messages import SCHEMA_VERSION, CtlReply, KeypointFrame, Target
 from lapctl.wire.limits import MAX_ID_LEN, MAX_STR_LEN
-from lapctl.wire.messages import SCHEMA_VERSION, CtlReply, KeypointFrame, Target
 
 _packb = msgpack.Packer(use_bin_type=True, autoreset=True).pack
 

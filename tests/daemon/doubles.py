@@ -14,7 +14,7 @@ from hw_adapters.base import Adapter
 from lapctl.config import STRATEGIES, LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.exceptions import AdapterError, ConfigError
-from lapctl.wire.messages import CycleStatus
+from lapctl.messages import CycleStatus
 
 
 class ScriptedController:

@@ -9,7 +9,7 @@ import pytest
 from lapctl.config import LapctlConfig
 from lapctl.controller import Controller
 from lapctl.daemon.calibration import ExcitationController
-from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame
+from lapctl.messages import CycleStatus, Keypoint, KeypointFrame
 
 T0 = 1_700_000_000_000_000_000
 MS = 1_000_000

@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from lapctl.daemon import FixedRateClock
+from lapctl.spine.clock import FixedRateClock
 
 MS = 1_000_000
 

@@ -6,7 +6,7 @@ import msgpack
 import pytest
 
 from lapctl.config import LapctlConfig
-from lapctl.daemon import Mailbox
+from lapctl.spine.mailbox import Mailbox
 from lapctl.wire import WireLimits, encode_joint_state, parse_joint_state
 
 NOW = 1_700_000_000_000_000_000

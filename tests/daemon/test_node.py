@@ -20,10 +20,12 @@ import pytest
 import zenoh
 
 from lapctl.config import LapctlConfig
-from lapctl.daemon import Daemon, Notifier, Tick
+from lapctl.daemon import Daemon, Notifier
 from lapctl.kinematics.rcm import RcmModel
+from lapctl.messages import CycleStatus, Keypoint, KeypointFrame, Target
 from lapctl.safety import SupervisorState
 from lapctl.security.audit import caller_attachment
+from lapctl.spine.clock import ClockTick
 from lapctl.wire import (
     decode_ctl_reply,
     decode_joint_velocity,
@@ -38,7 +40,6 @@ from lapctl.wire import (
     root_for,
 )
 from lapctl.wire.limits import WireLimits
-from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame, Target
 from tests.daemon.doubles import RecordingAdapter, ScriptedController
 from tests.integration.netutil import client, free_port, router, wait_until
 
@@ -92,7 +93,7 @@ class Rig:
                                             zenoh.handlers.RingChannel(256))
         self.status_sub = c.declare_subscriber(self.keys.status, zenoh.handlers.RingChannel(64))
         self.seq = itertools.count()
-        self.tick = Tick()
+        self.tick = ClockTick()
         self.t0 = time.time_ns()
         self.now = self.t0
         self.q = np.asarray(self.cfg.robot.q_home_rad, dtype=float).copy()

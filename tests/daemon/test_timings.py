@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lapctl.daemon import Ring, StageTimes
+from lapctl.spine.timings import Ring, StageTimes
 
 
 def test_stats_over_the_window() -> None:
@@ -40,7 +40,7 @@ def test_ring_percentiles() -> None:
 
 
 def test_percentiles_match_numpy() -> None:
-    from lapctl.daemon.timings import percentiles
+    from lapctl.spine.timings import percentiles
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 7, 100, 2048):

@@ -38,6 +38,7 @@ import zenoh
 
 from lapctl.commands.ctl import next_seq
 from lapctl.config import LapctlConfig, load_config
+from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.security.audit import caller_attachment
 from lapctl.wire import (
     decode_ctl_reply,
@@ -48,7 +49,6 @@ from lapctl.wire import (
     keys,
     root_for,
 )
-from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.conftest import REPO_ROOT
 from tests.integration.netutil import endpoint, free_port, router, wait_until
 

@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 from lapctl.config import LapctlConfig
-from lapctl.daemon import Daemon, Tick
+from lapctl.daemon import Daemon
+from lapctl.messages import Keypoint, KeypointFrame
+from lapctl.spine.clock import ClockTick
 from lapctl.wire import encode_ctl_request, encode_joint_state, encode_keypoints
-from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.daemon.doubles import RecordingAdapter, ScriptedController
 from tests.integration.netutil import free_port, router
 
@@ -45,7 +46,7 @@ class VirtualDaemon:
         self.q = np.asarray(self.cfg.robot.q_home_rad, dtype=float)
         self.now = 1_800_000_000_000_000_000
         self.seq = 0
-        self.tick = Tick()
+        self.tick = ClockTick()
 
     def cycle(self, dt_ms: float = 10.0) -> np.ndarray:
         """Fresh joint state and keypoints at the new time, one cycle; the robot's command."""

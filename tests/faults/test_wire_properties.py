@@ -5,7 +5,7 @@
   :class:`lapctl.exceptions.DecodeError` whose reason prefixes its message, never another
   exception;
 - valid values round-trip through the encoders and decoders unchanged;
-- :class:`lapctl.daemon.mailbox.Mailbox` never raises, accounts for every message exactly once,
+- :class:`lapctl.spine.mailbox.Mailbox` never raises, accounts for every message exactly once,
   and what it accepts is neither stale nor in the future.
 """
 
@@ -22,8 +22,9 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from lapctl.config import STRATEGIES, LapctlConfig
-from lapctl.daemon.mailbox import Mailbox
 from lapctl.exceptions import DecodeError
+from lapctl.messages import Keypoint, KeypointFrame, Target
+from lapctl.spine.mailbox import Mailbox
 from lapctl.wire import (
     CTL_COMMANDS,
     CtlReply,
@@ -51,7 +52,6 @@ from lapctl.wire import (
     parse_joint_state,
 )
 from lapctl.wire.limits import INT63_MAX, MAX_ID_LEN, MAX_POINTS, MAX_TIPS, UINT64_MAX
-from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 SETTINGS = settings(max_examples=200, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])

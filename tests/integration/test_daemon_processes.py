@@ -25,6 +25,7 @@ import pytest
 import zenoh
 
 from lapctl.config import LapctlConfig, load_config
+from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.wire import (
     WireLimits,
     decode_joint_state,
@@ -35,7 +36,6 @@ from lapctl.wire import (
     keys,
     root_for,
 )
-from lapctl.wire.messages import Keypoint, KeypointFrame
 from tests.conftest import REPO_ROOT
 from tests.integration.netutil import endpoint, free_port, router, wait_until
 

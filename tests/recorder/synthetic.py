@@ -20,10 +20,10 @@ from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config import load_config
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
+from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.recorder import Recorder, recording_files, recording_metadata
 from lapctl.spine import InProcessArm, Tick
 from lapctl.wire.encode import encode_joint_state, encode_keypoints
-from lapctl.wire.messages import Keypoint, KeypointFrame
 
 ROOT = Path(__file__).resolve().parents[2]
 T0_NS = 1_700_000_000_000_000_000

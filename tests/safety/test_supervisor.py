@@ -8,8 +8,8 @@ import math
 import pytest
 
 from lapctl.config import LapctlConfig, WatchdogConfig
+from lapctl.messages import CycleStatus
 from lapctl.safety import CycleCheck, Reason, Supervisor, SupervisorState, Transition
-from lapctl.wire.messages import CycleStatus
 
 S = SupervisorState
 NOW = 1_700_000_000_000_000_000

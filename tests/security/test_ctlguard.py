@@ -141,9 +141,9 @@ class _Session:
 
 
 def _gate(links: list[_Link]) -> tuple[Any, list[Any], Any]:
+    from lapctl.messages import CtlReply
     from lapctl.security.audit import AuditLog
     from lapctl.security.ctlguard import CtlGate
-    from lapctl.wire.messages import CtlReply
 
     handled: list[Any] = []
 

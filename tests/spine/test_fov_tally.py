@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from lapctl.controller import CycleOutput, CycleStatus
-from lapctl.spine.report import FovTally, fov_class, judge_fov, summary_text, tick_fov_classes
+from lapctl.spine.fov import FovTally, fov_class, judge_fov, tick_fov_classes
+from lapctl.spine.report import summary_text
 
 C = (640.0, 512.0)
 R = 420.0

@@ -44,7 +44,7 @@ def test_no_import_against_the_layers(package: str) -> None:
 
 
 def test_message_types_have_one_home() -> None:
-    """Message dataclasses are defined in lapctl/wire/messages.py only (others re-export)."""
+    """Message dataclasses are defined in lapctl/messages.py only (a leaf; wire re-exports)."""
     names = {"Keypoint", "KeypointFrame", "Target", "CycleStatus", "JointState", "Envelope",
              "CtlReply", "CtlRequest", "Deadman", "InstrumentTips", "JointVelocityCommand"}
     homes: dict[str, list[str]] = {}
@@ -52,4 +52,4 @@ def test_message_types_have_one_home() -> None:
         for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
             if isinstance(node, ast.ClassDef) and node.name in names:
                 homes.setdefault(node.name, []).append(str(f.relative_to(ROOT.parent)))
-    assert homes == {n: ["lapctl/wire/messages.py"] for n in names}
+    assert homes == {n: ["lapctl/messages.py"] for n in names}

@@ -16,10 +16,10 @@ import pytest
 
 from lapctl.config import LapctlConfig
 from lapctl.controller import Controller
+from lapctl.messages import CycleStatus, Keypoint, KeypointFrame
 from lapctl.safety import SupervisorState
 from lapctl.spine import Tick
 from lapctl.wire.encode import encode_joint_state, encode_keypoints
-from lapctl.wire.messages import CycleStatus, Keypoint, KeypointFrame
 from tests.daemon.doubles import ScriptedController
 
 S = SupervisorState

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from lapctl.config import LapctlConfig
 from lapctl.exceptions import DecodeError
+from lapctl.messages import Keypoint, KeypointFrame, Target
 from lapctl.wire import (
     CtlReply,
     RejectReason,
@@ -42,7 +43,6 @@ from lapctl.wire import (
     unpack,
 )
 from lapctl.wire.limits import MAX_PAYLOAD_BYTES, MAX_POINTS
-from lapctl.wire.messages import Keypoint, KeypointFrame, Target
 
 STAMP = 1_700_000_000_000_000_000
 R = RejectReason
