@@ -79,6 +79,9 @@ def preflight(cfg: LapctlConfig, *, strategy: str | None = None,
         else:
             problems.extend(cls.check_config(cfg))  # type: ignore[attr-defined]
 
+    from lapctl.config.calibration import check_calibration  # issue 26: no placeholders
+    check_calibration(cfg, problems, warnings)
+
     if strategy is not None and strategy not in STRATEGIES:
         problems.append(("--strategy", f"{strategy!r} is not one of {', '.join(STRATEGIES)}"))
 

@@ -12,8 +12,10 @@ from typing import Any
 from lapctl.bench import cycle as cyc
 from lapctl.bench import loop as lp
 from lapctl.bench.daemon_e2e import daemon_e2e
+from lapctl.bench.startup import measure_startup
 from lapctl.bench.stats import machine, peak_rss_mb, rss_mb
 from lapctl.config.models import LapctlConfig
+from lapctl.provenance import provenance
 
 
 @dataclass(frozen=True)
@@ -29,13 +31,15 @@ class BenchOptions:
     daemon_s: float = 10.0        # the real daemon run (after its start-up)
     eval_seeds: int = 10          # the eval speed figure: paper-sim, every strategy
     eval_duration_s: float | None = None  # None: the scenario's own duration
+    startup_runs: int = 30        # fresh processes per command of the start-up figures
     quick: bool = False
 
     @classmethod
     def quick_run(cls) -> BenchOptions:
         return cls(cycles=60, ref_cycles=60, loop_s=2.0, rate_s=1.5,
                    rates_hz=(100.0, 250.0, 500.0, 1000.0),
-                   e2e_frames=40, daemon_s=3.0, eval_seeds=1, eval_duration_s=4.0, quick=True)
+                   e2e_frames=40, daemon_s=3.0, eval_seeds=1, eval_duration_s=4.0,
+                   startup_runs=8, quick=True)
 
     def steps(self) -> int:
         """Progress units: cycles of all loops, rates, e2e frames (both modes)."""
@@ -43,17 +47,20 @@ class BenchOptions:
         cyc_steps = n * 2 * self.cycles + n * (len(cyc.SOLVERS) - 2) * self.ref_cycles
         cyc_steps += 4 * self.cycles  # rcm_overhead: 2 presets x with / without the trocar
         cyc_steps += 5 * self.cycles  # lean_vs_reference: lean, lean numpy, reference, 2 paced
-        return cyc_steps + len(self.rates_hz) + 3 * self.e2e_frames + 3
+        return cyc_steps + len(self.rates_hz) + 3 * self.e2e_frames + 3 + self.startup_runs
 
 
 def run_bench(cfg: LapctlConfig, opts: BenchOptions,
               progress: Callable[[int], None] | None = None,
               config_path: Path | None = None) -> dict[str, Any]:
     """All figures: ``cycle_us``, ``stages_us``, ``solvers``, ``loop``, ``e2e_latency_us``,
-    ``rss_mb``, ``machine`` (see docs/performance.md for their meaning)."""
+    ``startup``, ``rss_mb``, ``machine``, ``provenance`` (version, commit, config digest,
+    command line; see docs/performance.md for their meaning)."""
     warnings.simplefilter("ignore")  # qpsolvers' sparse-conversion / OSQP status warnings
     t_start = time.monotonic()
     info = machine()
+    # First, while this process is still small: the start-up of --help, ctl and status.
+    startup = measure_startup(opts.startup_runs, progress)
     runs, qps = cyc.run_cycles(cfg, opts.cycles, publish=None, progress=progress,
                                ref_cycles=opts.ref_cycles)
     cycle_us = {p: {s: {k: r["stages_us"]["cycle"][k] for k in ("p50", "p99", "max")}
@@ -121,12 +128,14 @@ def run_bench(cfg: LapctlConfig, opts: BenchOptions,
             "daemon": dmn,
         },
         "eval_speed": eval_speed,
+        "startup": startup,
         "issue16": issue16_table(cycle_us, lean, dmn, e2e_kp, e2e_clock, e2e_frame, best,
                                  eval_speed, cfg),
         "issue16_anchors": issue16_anchors(cycle_us, solvers, dmn),
         "rss_mb": round(rss_mb(), 1),
         "peak_rss_mb": round(peak_rss_mb(), 1),
         "machine": info,
+        "provenance": provenance(cfg),
         "quick": opts.quick,
         "options": {"cycles": opts.cycles, "ref_cycles": opts.ref_cycles, "loop_s": opts.loop_s, "rate_s": opts.rate_s,
                     "rates_hz": list(opts.rates_hz), "e2e_frames": opts.e2e_frames},

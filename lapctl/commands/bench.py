@@ -8,14 +8,24 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lapctl.commands import CONFIG_HELP
+
 NAME = "bench"
-HELP = "measure the controller cycle, the solvers, the loop and the e2e latency"
+HELP = "measure the controller cycle, the solvers, the loop, the e2e latency and the start-up"
+EPILOG = """\
+the JSON carries "provenance" (lapctl version, commit, config digest, command line) and
+"startup" (lapctl --help, ctl and status against python -c pass).
+exit codes: 0 done; 2 the bench extra is missing, or a config problem."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print only the JSON figures on stdout")
     p.add_argument("--quick", action="store_true", help="a short run (under a minute)")
-    p.add_argument("--config", help="config file (default: the packaged configs/default.toml)")
+    p.add_argument("--startup", action="store_true",
+                   help="only the start-up figures of lapctl --help, ctl and status (seconds)")
+    p.add_argument("--runs", type=int, default=30,
+                   help="--startup: fresh processes per command (default 30)")
+    p.add_argument("--config", help=CONFIG_HELP + " (default: lapctl:default.toml)")
     p.add_argument("--blas-threads", type=int, default=1,
                    help="BLAS threads (1, as the daemon; 0 leaves the library default)")
 
@@ -32,6 +42,8 @@ def missing_bench_packages() -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "startup", False):
+        return _startup_only(args)
     missing = missing_bench_packages()
     if missing:
         print(f"lapctl bench compares the QP solvers against {', '.join(BENCH_EXTRA)}, and "
@@ -44,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.bench.run import BenchOptions, run_bench
     from lapctl.config.load import load_config
     from lapctl.daemon.app import limit_blas_threads
-    from lapctl.resources import packaged_file, resolve_ref
 
     if args.blas_threads == 1:
         limit_blas_threads()
@@ -52,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(limits=args.blas_threads, user_api="blas")
-    path = resolve_ref(args.config, None) if args.config else packaged_file("default.toml")
+    path = bench_config_path(args.config)
     cfg = load_config(path)
     opts = BenchOptions.quick_run() if args.quick else BenchOptions()
     with tqdm(total=opts.steps(), file=sys.stderr, unit="step", desc="lapctl bench",
@@ -68,7 +79,32 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_config_path(ref: str | None) -> Path:
+    """The config ``--config`` names (a file or ``lapctl:NAME``; None: the packaged default)."""
+    from lapctl.resources import packaged_file, resolve_ref
+
+    return resolve_ref(ref, None) if ref else packaged_file("default.toml")
+
+
+def _startup_only(args: argparse.Namespace) -> int:
+    from lapctl.bench.startup import measure_startup, startup_text
+    from lapctl.provenance import provenance
+
+    if args.runs < 1:
+        print("lapctl bench: --runs must be at least 1", file=sys.stderr)
+        return 2
+    res = {"startup": measure_startup(args.runs), "provenance": provenance()}
+    if args.json:
+        json.dump(res, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(startup_text(res["startup"]))
+    return 0
+
+
 def _text(res: dict[str, Any]) -> str:
+    from lapctl.bench.startup import startup_text
+
     lines = ["cycle [us] (active cycles: estimate + GP + build + solve), p50 / p99 / max"]
     for p, d in res["cycle_us"].items():
         for s, v in d.items():
@@ -94,4 +130,6 @@ def _text(res: dict[str, Any]) -> str:
     else:
         lines.append(f"daemon e2e not measured: {d.get('error')}")
     lines.append(f"rss {res['rss_mb']} MB")
+    if res.get("startup"):
+        lines.append(startup_text(res["startup"]))
     return "\n".join(lines)

@@ -16,18 +16,25 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from typing import TYPE_CHECKING
 
-import numpy as np
+from lapctl.commands import CONFIG_HELP, add_log_level
+
+if TYPE_CHECKING:
+    import numpy as np
 
 NAME = "calibrate"
 HELP = ("record GP offline samples with a small excitation (gp), or estimate the trocar point "
         "from pivots (trocar)")
+EPILOG = """\
+exit codes: 0 done; 1 fewer samples than asked (gp); 2 a config or input problem (a real arm
+needs a filled-in [robot.calibration] for gp, which moves it; trocar only reads joints)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", nargs="?", choices=("gp", "trocar"), default="gp",
                    help="gp (default): GP offline samples; trocar: the trocar point")
-    p.add_argument("--config", help="config (default: the embedded configs/sim.toml)")
+    p.add_argument("--config", help=CONFIG_HELP + "; default: lapctl:sim.toml")
     p.add_argument("--out", required=True,
                    help="gp: output .npz file (lapctl-gp-offline format); trocar: output .toml "
                    "fragment")
@@ -44,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="calibration-still",
                    help="sim adapter only: the scenario to calibrate in (default: "
                    "calibration-still, the instrument held still)")
-    p.add_argument("--log-level", default="INFO")
+    add_log_level(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +63,8 @@ def run(args: argparse.Namespace) -> int:
 def read_joint_states(path: str, n: int) -> np.ndarray:
     """Joint states (m, n) [rad] from a recording (``in/joint_state``) or a CSV file."""
     from pathlib import Path
+
+    import numpy as np
 
     from lapctl.exceptions import ConfigError
 
@@ -144,6 +153,16 @@ def run_gp(args: argparse.Namespace) -> int:
     cfg, path, _ = load(args.config)
     if cfg.adapter is None:
         raise ConfigError(f"{path}: no [adapter] table")
+    # The excitation moves the arm: its geometry and camera must have been measured.
+    from lapctl.config.calibration import check_calibration
+
+    problems: list[tuple[str, str]] = []
+    warnings: list[str] = []
+    check_calibration(cfg, problems, warnings)
+    if problems:
+        raise ConfigError(f"{path}: {len(problems)} problem(s)", problems)
+    for w in warnings:
+        log.warning("%s", w)
     if not 0.0 < args.amplitude <= 0.3:
         raise ConfigError("--amplitude must be in (0, 0.3]: a calibration is a small excitation")
     n_samples = args.samples or cfg.gp.offline_max
@@ -174,7 +193,7 @@ def run_gp(args: argparse.Namespace) -> int:
     save_offline_samples(args.out, Z, Y, names)
     read_offline_samples(args.out, names)  # what the daemon will do: fail here, not there
     print(f"{args.out}: {Z.shape[0]} samples (z: {', '.join(names)}); "
-          f"mean |y| {float(np.abs(Y).mean()):.3g} 1/s; stop: {exc.stop_reason or 'timeout'}")
+          f"mean |y| {float(abs(Y).mean()):.3g} 1/s; stop: {exc.stop_reason or 'timeout'}")
     if Z.shape[0] < n_samples:
         print(f"lapctl calibrate: only {Z.shape[0]} of {n_samples} samples", file=sys.stderr)
         return 1

@@ -6,16 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from lapctl.exceptions import ConfigError
-from lapctl.security.certs import describe, init_ca, issue_node
-from lapctl.security.roles import ROLES
-from lapctl.security.tls import EXPIRY_WARNING_DAYS
-
 NAME = "certs"
 HELP = "make the deployment CA and node certificates for mutual TLS"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from lapctl.security.roles import ROLES
+
     sub = p.add_subparsers(dest="certs_cmd", required=True)
     i = sub.add_parser("init", help="create the CA in DIR: ca.crt and ca.key (mode 0600)")
     i.add_argument("dir", type=Path)
@@ -43,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from lapctl.security.certs import describe, init_ca, issue_node
+
     if args.certs_cmd == "init":
         f = init_ca(args.dir, name=args.name, days=args.days, force=args.force)
         print(f"CA written: {f.cert_path} and {f.key_path} (keep the key off the network)")
@@ -67,6 +66,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _list(directory: Path) -> int:
+    from lapctl.exceptions import ConfigError
+    from lapctl.security.certs import describe
+    from lapctl.security.tls import EXPIRY_WARNING_DAYS
+
     files = sorted(directory.glob("*.crt"))
     if not files:
         raise ConfigError(f"no certificates (*.crt) in {directory}")

@@ -1,25 +1,36 @@
-"""``lapctl config check FILE``: validate a configuration and print a summary."""
+"""``lapctl config check FILE``: validate a configuration and print a summary;
+``lapctl config init FILE``: write a starting config for a real robot."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-from lapctl.config import LapctlConfig, load_config
-from lapctl.exceptions import ConfigError
+if TYPE_CHECKING:
+    from lapctl.config import LapctlConfig
 
 NAME = "config"
 HELP = "check a configuration file, or write a starting config for a real robot"
+EPILOG = """exit codes: 0 the config passes every check `lapctl run` makes; 2 a problem (each with its
+TOML path), or FILE cannot be read. FILE may be lapctl:NAME, a config lapctl carries.
+A config for a real arm (any adapter but "sim") needs a filled-in [robot.calibration]."""
 
 INIT_HEADER = """\
 # lapctl configuration for a real robot, written by `lapctl config init` from the packaged
 # default (every key commented). Complete on its own: no `extends`, so every safety limit is
-# written here. Before the first run, replace the values of YOUR robot and camera in:
-#   [robot]   name, kinematics (DH), q_home_rad, joint windows, speed and acceleration limits
-#   [camera]  intrinsics, image size, hand-eye calibration (camera_in_flange_*), depths
-#   [zenoh]   the endpoints the vision node and the robot bridge reach (and [zenoh.tls] off
-#             loopback, docs/security.md)
-#   [adapter] "zenoh": a robot bridge executes out/joint_velocity (docs/wire.md), or "toumai"
+# written here. The robot, camera and trocar values below are the packaged UR5e EXAMPLE, not
+# yours. Before the first run, replace the values of YOUR robot and camera in:
+#   [robot]             name, kinematics (DH), q_home_rad, joint windows, speed and
+#                       acceleration limits
+#   [robot.trocar]      the trocar point (lapctl calibrate trocar)
+#   [robot.calibration] when and how you measured them: its "REPLACE: ..." placeholders are
+#                       refused by `lapctl config check` and `lapctl run` until you replace them
+#   [camera]            intrinsics, image size, hand-eye calibration (camera_in_flange_*), depths
+#   [zenoh]             the endpoints the vision node and the robot bridge reach (and
+#                       [zenoh.tls] off loopback, docs/security.md)
+#   [adapter]           "zenoh": a robot bridge executes out/joint_velocity (docs/wire.md), or
+#                       "toumai"
 # then check it:  lapctl config check FILE
 # and run it:     lapctl run --config FILE   (autonomy waits for `lapctl ctl enable`)
 
@@ -28,15 +39,20 @@ INIT_HEADER = """\
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="config_cmd", required=True)
-    c = sub.add_parser("check", help="validate FILE; print every problem with its TOML path")
-    c.add_argument("file")
+    c = sub.add_parser("check", help="validate FILE; print every problem with its TOML path",
+                       description="validate FILE (a path, or lapctl:NAME) with every check "
+                                   "`lapctl run` makes; exit 2 with every problem and its TOML "
+                                   "path")
+    c.add_argument("file", help="the config: a file, or lapctl:NAME (e.g. lapctl:sim.toml)")
     i = sub.add_parser("init", help="write a commented starting config for a real robot to FILE")
     i.add_argument("file")
     i.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
 
 
 def init_text() -> str:
-    """The starting config: the packaged default.toml for the zenoh adapter, recorder on."""
+    """The starting config: the packaged default.toml for the zenoh adapter, recorder on, and
+    a ``[robot.calibration]`` of placeholders (refused until replaced)."""
+    from lapctl.config.calibration import template_table
     from lapctl.resources import packaged_file
 
     text = packaged_file("default.toml").read_text(encoding="utf-8")
@@ -47,6 +63,8 @@ def init_text() -> str:
         stripped = line.strip()
         if stripped.startswith("[") and stripped.endswith("]"):
             table = stripped
+            if table == "[camera]":
+                out += [*template_table().splitlines(), ""]
             if table == "[sim]":
                 out.append("# The simulator's table; unused with a real robot.")
         if table == "[adapter]" and stripped == 'name = "sim"':
@@ -83,8 +101,10 @@ def _init(args: argparse.Namespace) -> int:
         print(f"lapctl config init: cannot write {target}: {e.strerror}", file=sys.stderr)
         return 2
     print(f"wrote {target}: adapter {cfg.adapter.name if cfg.adapter else '-'}, robot "
-          f"{cfg.robot.name!r}; replace the robot's and camera's values, then "
-          f"lapctl config check {target}")
+          f"{cfg.robot.name!r}. Its robot, camera and trocar values are the packaged example's: "
+          f"replace them with your arm's, and the REPLACE placeholders of [robot.calibration] "
+          f"with when and how you measured them (config check and run refuse the file until "
+          f"then), then: lapctl config check {target}")
     return 0
 
 
@@ -131,6 +151,8 @@ def summary(cfg: LapctlConfig) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.config_cmd == "init":
         return _init(args)
+    from lapctl.config import load_config
+    from lapctl.exceptions import ConfigError
     from lapctl.preflight import preflight
 
     try:

@@ -14,22 +14,47 @@ import argparse
 import sys
 import time
 
+from lapctl.commands import CONFIG_HELP
+
 NAME = "ctl"
 HELP = "send a control request to the daemon (enable, disable, estop, reset, strategy NAME)"
 
 TIMEOUT_S = 2.0
 EXIT_REFUSED = 1
+EXIT_USAGE = 2
 EXIT_NO_ANSWER = 3
+
+#: The presets a daemon runs (``lapctl.config.models.STRATEGIES``; tests/commands keep them equal).
+PRESETS = ("classical", "fully_tracking", "visionsafe", "visionsafe_enhanced")
+#: ``lapctl eval``'s own runs, which a daemon cannot run, and why.
+EVAL_ONLY = {
+    "oracle": "an evaluation-only variant: VisionSafe whose prediction uses the simulator's TRUE "
+              "plant residual (exact kinematics, friction, lag, payload), which a daemon on a "
+              "real or separately simulated arm does not have; run it with "
+              "`lapctl eval --strategies oracle`",
+    "no_controller": "lapctl eval's still-camera baseline, not a controller preset; to hold "
+                     "the camera still, `lapctl ctl disable`",
+}
+EPILOG = f"""\
+presets: {', '.join(PRESETS)} (the evaluation-only oracle and no_controller are refused here:
+they need the simulator's truth, or are no controller at all).
+exit codes: 0 done; {EXIT_REFUSED} the daemon refused the request (its reason is printed);
+{EXIT_USAGE} no router reachable at the endpoint, a config problem, or a request that cannot be
+sent (an evaluation-only strategy, an argument where none is taken); {EXIT_NO_ANSWER} connected,
+but no answer from the daemon within --timeout."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("cmd", choices=["enable", "disable", "estop", "reset", "strategy"])
-    p.add_argument("name", nargs="?", help="preset name for 'strategy' (none: show the current)")
-    p.add_argument("--config", help="the daemon's config (robot name and router endpoint; "
-                   "default: the embedded configs/sim.toml; lapctl:NAME a packaged one)")
+    p.add_argument("name", nargs="?", metavar="PRESET",
+                   help="for 'strategy': the preset to switch to, one of "
+                   f"{', '.join(PRESETS)} (none: show the current one)")
+    p.add_argument("--config", help=CONFIG_HELP + "; the daemon's config, for its robot name "
+                   "and router endpoint (default: lapctl:sim.toml)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    p.add_argument("--timeout", type=float, default=TIMEOUT_S, help="seconds to wait (2)")
+    p.add_argument("--timeout", type=float, default=TIMEOUT_S,
+                   help="seconds to wait for the answer (default 2)")
 
 
 _last_seq = 0
@@ -108,7 +133,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.cmd != "strategy" and args.name:
         print(f"lapctl ctl {args.cmd}: takes no argument", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    if args.cmd == "strategy" and args.name in EVAL_ONLY:
+        print(f"lapctl ctl strategy {args.name}: refused: {args.name} is "
+              f"{EVAL_ONLY[args.name]}. A daemon runs: {', '.join(PRESETS)}", file=sys.stderr)
+        return EXIT_USAGE
     cfg, _, _ = load(args.config)
     session = open_client(cfg, args.connect)
     k = keys(root_for(cfg.robot.name))

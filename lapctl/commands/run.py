@@ -9,23 +9,29 @@ import sys
 import time
 from typing import Any
 
-from lapctl.spine.report import status_line, summary_text
+from lapctl.commands import CONFIG_HELP, add_log_level
 
 NAME = "run"
 HELP = "run the controller daemon (default: the in-process simulator, configs/sim.toml)"
+EPILOG = """exit codes: 0 stopped (--duration elapsed, SIGTERM or Ctrl-C); 2 the config fails a check
+(each problem with its TOML path: what `lapctl config check` prints), or a start-up error;
+130 interrupted before the loop started. A real arm (any adapter but "sim") needs a
+filled-in [robot.calibration] and waits for `lapctl ctl enable`."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="config file (default: the embedded configs/sim.toml, "
-                   "which also enables autonomy)")
+    p.add_argument("--config", help=CONFIG_HELP + "; default: lapctl:sim.toml, the in-process "
+                   "simulator, which also enables autonomy")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds and print a summary")
     p.add_argument("--enable", action="store_true",
                    help="enable autonomy as soon as joint state and keypoints arrive")
     p.add_argument("--quiet", action="store_true", help="no live status line")
     p.add_argument("--summary-json", metavar="FILE", help="also write the summary as JSON")
-    p.add_argument("--strategy", help="start with this preset instead of controller.strategy")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--strategy", metavar="PRESET",
+                   help="start with this preset instead of controller.strategy: classical, "
+                   "fully_tracking, visionsafe or visionsafe_enhanced")
+    add_log_level(p)
 
 
 class _LiveLine:
@@ -41,6 +47,8 @@ class _LiveLine:
         if now - self.last_ns < self.every_ns and not status.get("stopping"):
             return
         self.last_ns = now
+        from lapctl.spine.report import status_line
+
         line = status_line(status)
         if self.tty:
             sys.stderr.write("\r\x1b[2K" + line)
@@ -88,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from lapctl.daemon.node import Daemon
     from lapctl.daemon.sdnotify import Notifier
     from lapctl.net.session import open_session
+    from lapctl.spine.report import summary_text
 
     setup_logging(args.log_level)
     limit_blas_threads()
@@ -96,7 +105,11 @@ def run(args: argparse.Namespace) -> int:
     # Everything `config check` checks, before anything is opened or created on disk.
     from lapctl.preflight import preflight
 
-    preflight(cfg, strategy=args.strategy).raise_if_failed(str(path))
+    pf = preflight(cfg, strategy=args.strategy)
+    pf.raise_if_failed(str(path))
+    for w in pf.warnings:
+        if w.startswith(("robot.calibration", "robot.trocar", "camera.")):
+            log.warning("%s", w)  # the link warnings are logged by open_session itself
     assert cfg.adapter is not None
     controller = Controller(cfg, strategy=args.strategy, gp_offline=load_gp_offline(cfg))
     lock_memory(log)

@@ -6,13 +6,19 @@ import argparse
 import json
 import logging
 
+from lapctl.commands import CONFIG_HELP, add_log_level
+
 NAME = "sim"
 HELP = "run the simulated arm, camera and instruments as a separate Zenoh node"
+EPILOG = """\
+exit codes: 0 stopped; 1 the simulation reported an error; 2 no router reachable at the
+endpoint, a daemon that simulates in-process (adapter "sim") or another simulator already
+there, or a config problem."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="the daemon's config, whose adapter must be 'zenoh' "
-                   "(default: the packaged lapctl:sim-node.toml)")
+    p.add_argument("--config", help=CONFIG_HELP + "; the daemon's config, whose adapter must be "
+                   "'zenoh' (default: lapctl:sim-node.toml)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="router endpoint(s) to connect to (default: the config's listen list)")
     p.add_argument("--scenario", help="scenario name or file (default: [sim].scenario)")
@@ -20,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, help="plant steps per second (default: loop.rate_hz)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S s of simulated time")
     p.add_argument("--summary-json", metavar="FILE", help="write the ground-truth summary as JSON")
-    p.add_argument("--log-level", default="INFO")
+    add_log_level(p)
 
 
 def run(args: argparse.Namespace) -> int:

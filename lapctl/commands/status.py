@@ -7,20 +7,32 @@ import json
 import sys
 import time
 
+from lapctl.commands import CONFIG_HELP
+
 NAME = "status"
 HELP = "show the daemon's status (live, or --once; --json for the raw message)"
 
+#: Connected to a router, but no status from the daemon within ``--timeout``.
 EXIT_NO_STATUS = 3
+#: No router reachable at the endpoint, or a config problem (a :class:`LapctlError`).
+EXIT_UNREACHABLE = 2
+EPILOG = f"""\
+exit codes: 0 a status arrived (--once) or stopped by Ctrl-C / SIGTERM; {EXIT_UNREACHABLE} no
+router reachable at the endpoint (no daemon running there), or a config problem;
+{EXIT_NO_STATUS} connected, but no status on out/status for --timeout seconds (another robot
+name, or a daemon that stopped publishing)."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="the daemon's config (default: the embedded configs/sim.toml)")
+    p.add_argument("--config", help=CONFIG_HELP + "; the daemon's config, for its robot name and "
+                   "router endpoint (default: lapctl:sim.toml)")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
                    help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--once", action="store_true", help="print one status and exit")
     p.add_argument("--json", action="store_true", help="print the status message as JSON")
     p.add_argument("--timeout", type=float, default=3.0,
-                   help="exit 3 when no status arrives for this long [s] (3)")
+                   help=f"exit {EXIT_NO_STATUS} when connected but no status arrives for this "
+                   "long [s] (default 3)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 
 from lapctl.config.models import LapctlConfig
 from lapctl.exceptions import ConfigError
-from lapctl.resources import resolve_ref
+from lapctl.resources import PACKAGE_PREFIX, resolve_ref
 
 _MAX_EXTENDS_DEPTH = 8
 
@@ -102,8 +102,12 @@ def config_from_dict(data: dict[str, Any], source: str = "<dict>") -> LapctlConf
 
 
 def load_config(path: str | Path) -> LapctlConfig:
-    """Load and validate a lapctl TOML file. Relative paths inside are resolved against it."""
-    path = Path(path)
+    """Load and validate a lapctl TOML file. Relative paths inside are resolved against it.
+
+    ``"lapctl:<name>"`` names a config lapctl carries (``lapctl:sim.toml``,
+    ``lapctl:robots/ur5e-scope.toml``: :mod:`lapctl.resources`).
+    """
+    path = resolve_ref(path, None) if str(path).startswith(PACKAGE_PREFIX) else Path(path)
     data = read_toml(path)
     cfg = config_from_dict(data, str(path))
     return resolve_paths(cfg, path.parent)

@@ -7,6 +7,7 @@ Units are in the key names (``_rad``, ``_m``, ``_px``, ``_s``).
 
 from __future__ import annotations
 
+import datetime
 import math
 from pathlib import Path
 from typing import Annotated, Literal
@@ -118,6 +119,27 @@ class TrocarConfig(Strict):
         return self
 
 
+class CalibrationConfig(Strict):
+    """When and how the robot's values were measured (``[robot.calibration]``).
+
+    Required with every adapter but ``sim``: ``lapctl config check`` and ``lapctl run`` refuse
+    the file until ``date`` and the methods are filled in (``lapctl.config.calibration``);
+    ``lapctl config init`` writes them as ``"REPLACE: ..."`` placeholders. ``geometry``: how the
+    DH table, ``q_home_rad`` and the joint limits were obtained; ``camera``: the intrinsics and
+    the hand-eye transform ``camera_in_flange_*``; ``trocar``: ``robot.trocar.p_in_base_m`` and
+    ``shaft_axis_in_camera`` (required when there is a ``[robot.trocar]``). ``simulated = true``
+    instead says that the robot on the other end is the simulator (``lapctl sim``): nothing was
+    measured, and a real arm must never be driven with this file.
+    """
+
+    simulated: bool = False
+    # A TOML date (2025-03-14); a string only as the template's placeholder (refused).
+    date: datetime.date | str | None = None
+    geometry: str = ""
+    camera: str = ""
+    trocar: str = ""
+
+
 class RobotConfig(Strict):
     """Arm kinematics (DH table) and joint limits; angles in rad, lengths in m."""
 
@@ -143,6 +165,8 @@ class RobotConfig(Strict):
     # (no port: a bench without a patient). No default: it decides what the QP may command.
     rcm: Literal["software", "mechanical", "none"]
     trocar: TrocarConfig | None = None
+    # When and how the values above were measured; required with a real adapter (not "sim").
+    calibration: CalibrationConfig | None = None
 
     @property
     def n_joints(self) -> int:

@@ -1,8 +1,31 @@
 """The daemon: Zenoh entities around the shared tick (:mod:`lapctl.spine`), sd_notify, the stall
-watchdog. The clock, mailboxes and timings live in :mod:`lapctl.spine`."""
+watchdog. The clock, mailboxes and timings live in :mod:`lapctl.spine`.
 
-from lapctl.daemon.node import Daemon
-from lapctl.daemon.sdnotify import Notifier
-from lapctl.daemon.stall import StallWatchdog
+The names below are imported lazily (PEP 562): the client commands (``lapctl ctl``, ``status``)
+use :mod:`lapctl.daemon.app` without loading the controller.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lapctl.daemon.node import Daemon
+    from lapctl.daemon.sdnotify import Notifier
+    from lapctl.daemon.stall import StallWatchdog
+
+_LAZY = {"Daemon": "lapctl.daemon.node", "Notifier": "lapctl.daemon.sdnotify",
+         "StallWatchdog": "lapctl.daemon.stall"}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = ["Daemon", "Notifier", "StallWatchdog"]

@@ -10,14 +10,15 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from lapctl.config.load import load_config
-from lapctl.config.models import LapctlConfig
 from lapctl.exceptions import LapctlError
 from lapctl.resources import PACKAGE_PREFIX, packaged_file, resolve_ref
+
+if TYPE_CHECKING:  # numpy and pydantic load when a config is read, not at import (lapctl ctl)
+    import numpy as np
+
+    from lapctl.config.models import LapctlConfig
 
 
 def default_config_path() -> Path:
@@ -28,6 +29,8 @@ def default_config_path() -> Path:
 def load(path: str | Path | None) -> tuple[LapctlConfig, Path, bool]:
     """``(config, its path, is_default)`` for ``--config`` (None: the embedded default;
     ``lapctl:<name>`` a packaged config, e.g. ``lapctl:sim-node.toml``)."""
+    from lapctl.config.load import load_config
+
     if path is None:
         p = default_config_path()
         return load_config(p), p, True

@@ -8,14 +8,19 @@ gap that visionsafe_enhanced closes.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.eval import metrics as m
+from lapctl.eval import style as st_
 from lapctl.eval.runner import EvalResult
+
+if TYPE_CHECKING:
+    from lapctl.eval.report import Table
 
 _GP_COLUMNS = [
     ("true_residual_rms", "true residual RMS [f/s]", "{:.4f}", 1.0),
@@ -44,20 +49,26 @@ def gap_share(summary: dict[str, Any], key: str = "rmse") -> float:
     )
 
 
-def gp_markdown(summary: dict[str, Any]) -> str:
-    """The GP-against-truth table of the strategies that have a GP record, and the gap line."""
+def gp_table(summary: dict[str, Any]) -> Table | None:
+    """The GP-against-truth table of the strategies that have a GP record (None: none has)."""
+    from lapctl.eval.report import Table
+
     rows = [(n, s) for n, s in summary["strategies"].items() if "gp_explained" in s]
+    if not rows:
+        return None
+    return Table("results_gp", f"{summary['scenario']}: what the GP learnt against the "
+                 "simulator's true residual", list(_GP_COLUMNS), rows)
+
+
+def gp_markdown(summary: dict[str, Any]) -> str:
+    """The GP-against-truth table of the strategies that have a GP record, and the gap line
+    (mean ± std over seeds; the value alone for one seed)."""
+    from lapctl.eval.report import has_spread, render_markdown
+
     lines: list[str] = []
-    if rows:
-        heads = ["strategy"] + [c[1] for c in _GP_COLUMNS]
-        lines += ["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
-        for name, stats in rows:
-            cells = [name]
-            for k, _, f, sc in _GP_COLUMNS:
-                st = stats.get(k)
-                ok = st is not None and math.isfinite(st["mean"])
-                cells.append(f"{f.format(st['mean'] * sc)} ± {f.format(st['std'] * sc)}" if ok else "-")
-            lines.append("| " + " | ".join(cells) + " |")
+    t = gp_table(summary)
+    if t is not None:
+        lines.append(render_markdown(t, has_spread(summary)))
     g = gap_share(summary)
     if math.isfinite(g):
         lines += ["", f"visionsafe_enhanced closes {100 * g:.0f}% of the visionsafe -> oracle RMSE gap "
@@ -65,42 +76,52 @@ def gp_markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_gp_plot(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | None = None) -> Path | None:
-    """``gp_truth.png``: per image axis, the true residual, the GP mean and its 2-sigma band
-    over time (one seed, visionsafe_enhanced, active cycles shaded); None without that run."""
+def write_gp_plot(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | None = None,
+                  formats: Sequence[str] = ("png",)) -> list[Path]:
+    """``gp_truth``: per image axis, the true residual, the GP mean and its 2-sigma band over
+    time (one seed, visionsafe_enhanced; shaded where its controller is active, the one meaning
+    of shading), in each of ``formats``; [] without that run."""
     seed = res.seeds[0] if seed is None else seed
     tr = res.traces.get(("visionsafe_enhanced", seed, False))
     if tr is None or tr.gp_mean.size == 0:
-        return None
+        return []
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    from lapctl.eval.report import shade_active
 
     f = cfg.camera.f_px
-    fig, axes = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
-    sd = np.sqrt(np.maximum(tr.gp_var, 0.0)) * f
-    for i, (ax, name) in enumerate(zip(axes, ("u", "v"), strict=True)):
-        ax.plot(tr.t_s, tr.true_residual[:, i] * f, color="k", lw=0.7, label="true residual")
-        ax.plot(tr.t_s, tr.gp_mean[:, i] * f, color="tab:orange", lw=0.9, label="GP mean")
-        ax.fill_between(tr.t_s, (tr.gp_mean[:, i] * f) - 2 * sd, (tr.gp_mean[:, i] * f) + 2 * sd,
-                        color="tab:orange", alpha=0.25, lw=0, label="GP mean ± 2 sigma")
-        a = tr.active
-        edges = np.flatnonzero(np.diff(np.concatenate([[0], a.astype(int), [0]])))
-        for s0, s1 in zip(edges[::2], edges[1::2], strict=True):
-            ax.axvspan(tr.t_s[s0], tr.t_s[s1 - 1] + tr.dt_s, color="tab:blue", alpha=0.07, lw=0)
-        ax.set_ylabel(f"residual {name} [px/s]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[1].set_xlabel("t [s] (shaded: controller active)")
-    axes[0].set_title(f"{res.scenario}: what the GP learns against the true residual (seed {seed})",
-                      fontsize=10)
-    fig.tight_layout()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "gp_truth.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    col = st_.style("visionsafe_enhanced")["color"]
+    with plt.rc_context(st_.paper_rc()):
+        fig, axes = plt.subplots(2, 1, figsize=(st_.TEXT_IN, 3.9), sharex=True)
+        sd = np.sqrt(np.maximum(tr.gp_var, 0.0)) * f
+        shaded = False
+        for i, (ax, name) in enumerate(zip(axes, ("u", "v"), strict=True)):
+            shaded = shade_active(ax, tr.t_s, tr.active) or shaded
+            ax.plot(tr.t_s, tr.true_residual[:, i] * f, color="k", lw=0.6, label="true residual")
+            ax.plot(tr.t_s, tr.gp_mean[:, i] * f, color=col, lw=0.9,
+                    label="GP mean (visionsafe_enhanced)")
+            ax.fill_between(tr.t_s, (tr.gp_mean[:, i] * f) - 2 * sd,
+                            (tr.gp_mean[:, i] * f) + 2 * sd, color=col, alpha=0.25, lw=0,
+                            label="band: GP mean ± 2 sigma")
+            ax.set_ylabel(f"residual {name} [px/s]")
+            ax.grid(alpha=0.3)
+        handles, _ = axes[0].get_legend_handles_labels()
+        if shaded:
+            handles.append(Patch(**{k: v for k, v in st_.ACTIVE_SHADE.items() if k != "zorder"},
+                                 label=f"visionsafe_enhanced active (seed {seed})"))
+        bottom = st_.legend_below(fig, handles, st_.TEXT_IN)
+        axes[1].set_xlabel("t [s]")
+        axes[0].set_title(f"{res.scenario}: what the GP learns against the true residual "
+                          f"(seed {seed})")
+        fig.tight_layout(rect=(0, bottom, 1, 1))
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths: list[Path] = st_.save(fig, out_dir / "gp_truth", formats)
+        plt.close(fig)
+    return paths
 
 
-__all__ = ["gap_share", "gp_markdown", "write_gp_plot"]
+__all__ = ["gap_share", "gp_markdown", "gp_table", "write_gp_plot"]

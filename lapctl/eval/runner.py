@@ -264,7 +264,8 @@ def run_closed_loop(
     ctrl: Any = BaselineController(inner) if baseline else inner
     robot = LockstepRobot(plant.n)
     clock_ns = [0]
-    tick = Tick(ccfg, controller=ctrl, adapter=robot, clock=lambda: clock_ns[0])
+    tick = Tick(ccfg, controller=ctrl, adapter=robot, clock=lambda: clock_ns[0],
+                recorder=getattr(observer, "recorder_for", lambda _c: None)(ccfg))
     feed = LockstepInputs(tick)
     dt = 1.0 / cfg.loop.rate_hz
     K = int(np.ceil(plant.duration_s / dt - 1e-9))

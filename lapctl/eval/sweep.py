@@ -113,9 +113,11 @@ class SweepResult:
                 for s in self.strategies:
                     per = self.per_seed[(scale, noise, s)]
                     keys = sorted({k for r in per for k in r})
+                    stats: dict[str, Any] = {k: m.mean_std([r.get(k, np.nan) for r in per]) for k in keys}
+                    if len(self.seeds) == 1:  # one seed: no spread (not a spread of 0)
+                        stats = {k: {**v, "std": None} for k, v in stats.items()}
                     rows.append({
-                        "scale": scale, "image_noise": noise, "strategy": s,
-                        "metrics": {k: m.mean_std([r.get(k, np.nan) for r in per]) for k in keys},
+                        "scale": scale, "image_noise": noise, "strategy": s, "metrics": stats,
                     })
         return {"scenario": self.scenario, "scales": self.scales, "image_noise": self.noises,
                 "strategies": self.strategies, "seeds": self.seeds, "rows": rows}
@@ -224,43 +226,53 @@ def sweep_markdown(res: SweepResult) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_sweep_plot(res: SweepResult, out_dir: Path) -> Path:
-    """``sweep.png``: each metric against the scale, one line per strategy (solid: image noise
-    on, dashed: off)."""
+def write_sweep_plot(res: SweepResult, out_dir: Path,
+                     formats: Sequence[str] = ("png",)) -> list[Path]:
+    """``sweep``: each metric against the scale, one curve per strategy in its one style
+    (:mod:`lapctl.eval.style`: colour, line style, marker); image noise on: filled markers,
+    off: open markers and a thinner line. Curves that are equal are named in the legend. In
+    each of ``formats``, at the text width of a two-column paper."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from lapctl.eval import style as st_
+
     n = len(SWEEP_METRICS)
     cols = 4
     rows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows))
-    flat = list(np.atleast_1d(axes).ravel())
-    colors = {s: f"C{i}" for i, s in enumerate(res.strategies)}
-    for ax, (key, label) in zip(flat, SWEEP_METRICS, strict=False):
-        for s in res.strategies:
+    strategies = list(res.strategies)
+    with plt.rc_context(st_.paper_rc()):
+        fig, axes = plt.subplots(rows, cols, figsize=(st_.TEXT_IN, 1.75 * rows + 0.3))
+        flat = list(np.atleast_1d(axes).ravel())
+        for ax, (key, label) in zip(flat, SWEEP_METRICS, strict=False):
             for noise in res.noises:
-                y = [res.mean(sc, noise, s, key) * (100.0 if key == "fovsr" else 1.0)
-                     for sc in res.scales]
-                if not np.isfinite(y).any():
-                    continue
-                ax.plot(res.scales, y, "-o" if noise else "--s", ms=3, color=colors[s], lw=1.1,
-                        label=f"{s}{'' if noise else ' (no image noise)'}")
-        ax.set_xlabel("mismatch scale (1 = as shipped)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    for ax in flat[n:]:
-        ax.axis("off")
-    handles, labels = flat[0].get_legend_handles_labels()
-    (flat[n] if len(flat) > n else flat[0]).legend(handles, labels, fontsize=7, loc="center")
-    fig.suptitle(f"{res.scenario}: metrics against the size of the model error", fontsize=11)
-    fig.tight_layout()
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "sweep.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+                ys = {s: np.array([res.mean(sc, noise, s, key) * (100.0 if key == "fovsr" else 1.0)
+                                   for sc in res.scales]) for s in strategies}
+                same = st_.equal_curves(ys)
+                for k, s in enumerate(strategies):
+                    y = ys[s]
+                    if not np.isfinite(y).any():
+                        continue
+                    sty = st_.style(s, k)
+                    ax.plot(res.scales, y, color=sty["color"], ls=sty["ls"],
+                            lw=1.1 if noise else 0.7, marker=sty["marker"], ms=3.5,
+                            mfc=sty["color"] if noise else "white", mew=0.8,
+                            label=st_.label(s, same[s], "" if noise else " (no image noise)"))
+            ax.set_xlabel("mismatch scale (1 = as shipped)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        for ax in flat[n:]:
+            ax.axis("off")
+        handles, labels = flat[0].get_legend_handles_labels()
+        (flat[n] if len(flat) > n else flat[0]).legend(handles, labels, loc="center")
+        fig.suptitle(f"{res.scenario}: metrics against the size of the model error")
+        fig.tight_layout()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths: list[Path] = st_.save(fig, out_dir / "sweep", formats)
+        plt.close(fig)
+    return paths
 
 
 __all__ = [

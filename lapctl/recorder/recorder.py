@@ -103,6 +103,10 @@ class Recorder:
     ``metadata`` (for example ``{"config_json": cfg.model_dump_json()}``) is written at the start
     of every file as the MCAP metadata record ``lapctl``. ``open_file`` is the storage boundary
     (default: create the file exclusively); tests pass a slow or failing one.
+
+    ``threaded=False`` writes in the caller's thread and never drops a message (``lapctl eval
+    --record``: a lockstep run outpaces any writer thread, and a replay needs every tick);
+    ``file_name(index)`` names the files (default ``<prefix>-<UTC start>-<index>.mcap``).
     """
 
     def __init__(
@@ -114,6 +118,8 @@ class Recorder:
         queue_size: int = 4096,
         fsync: bool = True,
         open_file: Opener | None = None,
+        threaded: bool = True,
+        file_name: Callable[[int], str] | None = None,
     ) -> None:
         self.cfg = cfg
         self.enabled = bool(cfg.enabled)
@@ -150,6 +156,8 @@ class Recorder:
         self._dirty = False
         self._retry_at = 0.0
         self._thread: threading.Thread | None = None
+        self._threaded = bool(threaded)
+        self._file_name = file_name
         if not self.enabled:
             return
         self.directory = Path(cfg.directory)
@@ -161,6 +169,11 @@ class Recorder:
             ) from e
         if not os.access(self.directory, os.W_OK | os.X_OK):
             raise ConfigError(f"recorder.directory {self.directory} is not writable")
+        if not self._threaded:
+            self._open_next()
+            if self._w is None:
+                raise ConfigError(f"recorder: {self._last_error}")
+            return
         self._thread = threading.Thread(target=self._run, name="lapctl-recorder", daemon=True)
         self._thread.start()
 
@@ -176,6 +189,13 @@ class Recorder:
         closed recorder drops the message and counts it. Never raises.
         """
         if not self.enabled:
+            return
+        if not self._threaded:
+            if self._closing:
+                self._dropped += 1
+                return
+            self._accepted += 1
+            self._write((channel, stamp_ns, msg))
             return
         try:
             if self._closing or len(self._q) >= self._qmax:
@@ -212,6 +232,13 @@ class Recorder:
 
         Idempotent; never raises. Later :meth:`record` calls are dropped and counted.
         """
+        if not self._threaded:
+            if not self._closing and self.enabled:
+                self._closing = True
+                self._write_stats(force=True)
+                self._close_file()
+            self._closing = True
+            return True
         self._closing = True
         t = self._thread
         if t is None:
@@ -270,7 +297,9 @@ class Recorder:
 
     def _open_next(self) -> None:
         for _ in range(1000):
-            path = self.directory / f"{self._prefix}-{self._start_label}-{self._index:04d}.mcap"
+            name = (self._file_name(self._index) if self._file_name is not None
+                    else f"{self._prefix}-{self._start_label}-{self._index:04d}.mcap")
+            path = self.directory / name
             self._index += 1
             try:
                 f = self._open_file(path)

@@ -173,10 +173,44 @@ class ReplayReport:
         return (self.controller.over_tolerance > 0 or self.command.over_tolerance > 0
                 or self.state_mismatches > 0)
 
+    @property
+    def compared(self) -> int:
+        """Cycles compared (controller outputs and commands): 0 is never "the same"."""
+        return self.controller.compared + self.command.compared
+
+    @property
+    def outcome(self) -> str:
+        """``"different"``, ``"same"`` or ``"nothing_compared"``."""
+        if self.diverged:
+            return "different"
+        return "same" if self.compared > 0 else "nothing_compared"
+
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["diverged"] = self.diverged
+        d["compared"] = self.compared
+        d["outcome"] = self.outcome
         return d
+
+
+#: The channels a replay needs: the ticks' ``cycle`` records, and the inputs the controller
+#: steps on (joint states; keypoints may be absent, a recording of a blind camera).
+NEEDED_CHANNELS = (CH_CYCLE, "in/joint_state")
+
+
+def missing_inputs(per_channel: dict[str, int]) -> str:
+    """Why a recording with these message counts per channel cannot be replayed ("" when it
+    can): it lacks the ticks' records or the joint states the controller steps on."""
+    have = ", ".join(f"{ch} ({n})" for ch, n in sorted(per_channel.items())) or "none"
+    if not per_channel.get(CH_CYCLE):
+        return (f"no '{CH_CYCLE}' records of the daemon's ticks (JSON channels found: {have}): "
+                "it was not written by the flight recorder ([recorder] enabled = true) or by "
+                "`lapctl eval --record` of lapctl 0.1 with replayable recordings, so there is "
+                "nothing to re-run")
+    if not per_channel.get("in/joint_state"):
+        return (f"no 'in/joint_state' records (channels found: {have}): the controller was "
+                "never stepped, so there is nothing to compare")
+    return ""
 
 
 class ReplayAdapter(InProcessArm):
@@ -384,5 +418,11 @@ def format_report(rep: ReplayReport, t0_ns: int | None = None) -> str:
                      + ("" if m is None else f" (first at {at(m['cycle'], m['stamp_ns'])}: "
                                              f"recorded {m['recorded']}, replayed "
                                              f"{m['replayed']})"))
-    lines.append("result     " + ("DIFFERENT" if rep.diverged else "same commands"))
+    if rep.diverged:
+        lines.append("result     DIFFERENT")
+    elif rep.compared == 0:
+        lines.append(f"result     NOTHING COMPARED: {rep.ticks} ticks, none with a controller "
+                     "output or a command to compare (this is not a match)")
+    else:
+        lines.append(f"result     same commands ({rep.compared} comparisons)")
     return "\n".join(lines)

@@ -1,15 +1,44 @@
-"""Deployment security: roles and access control, certificates, TLS checks, ctl audit."""
+"""Deployment security: roles and access control, certificates, TLS checks, ctl audit.
 
-from lapctl.security.audit import (
-    AuditLog,
-    AuditRecord,
-    Caller,
-    caller_attachment,
-    caller_from_query,
-)
-from lapctl.security.certs import describe, init_ca, issue_node
-from lapctl.security.roles import ROLES, Grant, access_control_config, is_allowed, root_key
-from lapctl.security.tls import TlsCheck, check_tls_files
+The names below are imported lazily (PEP 562): ``lapctl ctl`` needs the audit attachment and
+the roles, not the certificate tooling (``cryptography``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lapctl.security.audit import (
+        AuditLog,
+        AuditRecord,
+        Caller,
+        caller_attachment,
+        caller_from_query,
+    )
+    from lapctl.security.certs import describe, init_ca, issue_node
+    from lapctl.security.roles import ROLES, Grant, access_control_config, is_allowed, root_key
+    from lapctl.security.tls import TlsCheck, check_tls_files
+
+_LAZY = {
+    **dict.fromkeys(("AuditLog", "AuditRecord", "Caller", "caller_attachment",
+                     "caller_from_query"), "lapctl.security.audit"),
+    **dict.fromkeys(("describe", "init_ca", "issue_node"), "lapctl.security.certs"),
+    **dict.fromkeys(("ROLES", "Grant", "access_control_config", "is_allowed", "root_key"),
+                    "lapctl.security.roles"),
+    **dict.fromkeys(("TlsCheck", "check_tls_files"), "lapctl.security.tls"),
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "ROLES",

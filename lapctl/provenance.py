@@ -1,0 +1,107 @@
+"""What made a result: lapctl's version, the commit, the config's digest and the command line.
+
+Every ``results.json``, ``results.md``, recording and bench JSON carries :func:`provenance`, so a
+figure in a paper can be traced to the code and the configuration that produced it:
+
+- ``lapctl_version``: the installed distribution's version (``importlib.metadata``), else the
+  package's ``__version__``;
+- ``commit``: ``git describe --always --dirty --tags`` of the checkout lapctl runs from, None
+  when it is not a git checkout (an installed wheel);
+- ``config_sha256``: SHA-256 of the validated configuration as JSON with sorted keys
+  (:func:`config_digest`; the same file on another machine, with other absolute paths inside,
+  gives another digest: it names the configuration as it ran);
+- ``command``: the command line, ``lapctl`` and its arguments as typed (shell-quoted);
+- ``python``, ``created_utc``.
+
+Light: imports nothing beyond the standard library until asked.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def version() -> str:
+    """lapctl's version: the installed distribution's, else ``lapctl.__version__``."""
+    import importlib.metadata
+
+    try:
+        return importlib.metadata.version("lapctl")
+    except importlib.metadata.PackageNotFoundError:
+        from lapctl import __version__
+
+        return __version__
+
+
+@functools.cache
+def commit() -> str | None:
+    """``git describe --always --dirty --tags`` of the checkout holding this package (None: not
+    a git checkout, or git is not installed)."""
+    src = Path(__file__).resolve().parent.parent
+    if not (src / ".git").exists():
+        return None
+    try:
+        r = subprocess.run(["git", "-C", str(src), "describe", "--always", "--dirty", "--tags"],
+                           capture_output=True, text=True, timeout=5.0)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    out = r.stdout.strip()
+    return out if r.returncode == 0 and out else None
+
+
+def config_digest(cfg: Any) -> str:
+    """SHA-256 (hex) of a validated configuration (a pydantic model or a plain dict) as JSON
+    with sorted keys."""
+    data = cfg.model_dump(mode="json") if hasattr(cfg, "model_dump") else cfg
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def command_line(argv: list[str] | None = None) -> str:
+    """The command line as typed: ``lapctl`` and its arguments, shell-quoted."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    return shlex.join(["lapctl", *args])
+
+
+def provenance(cfg: Any = None, argv: list[str] | None = None) -> dict[str, Any]:
+    """The provenance record (see the module docstring); ``config_sha256`` None without ``cfg``."""
+    import datetime
+    import platform
+
+    return {
+        "lapctl_version": version(),
+        "commit": commit(),
+        "config_sha256": None if cfg is None else config_digest(cfg),
+        "command": command_line(argv),
+        "python": platform.python_version(),
+        "created_utc": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    }
+
+
+def provenance_markdown(p: dict[str, Any]) -> str:
+    """One Markdown line of a provenance record, for the foot of a report."""
+    sha = p.get("config_sha256")
+    commit = p.get("commit") or "unknown (not a git checkout)"
+    digest = sha[:16] + "..." if sha else "-"
+    return (f"lapctl {p['lapctl_version']}, commit {commit}, config sha256 {digest}, "
+            f"{p.get('created_utc', '')}: `{p['command']}`")
+
+
+def version_line() -> str:
+    """``lapctl --version``: version, commit (or where lapctl is installed) and Python."""
+    import platform
+
+    c = commit()
+    where = f"commit {c}" if c else f"installed in {Path(__file__).resolve().parent}"
+    return f"lapctl {version()} ({where}; Python {platform.python_version()})"
+
+
+__all__ = ["command_line", "commit", "config_digest", "provenance", "provenance_markdown",
+           "version", "version_line"]
