@@ -60,7 +60,7 @@ def daemon_e2e(config_path: Path, gp_offline: tuple[Any, Any] | None, duration_s
         cfg_file.write_text(
             f'extends = "{Path(config_path).resolve()}"\n'
             f'[zenoh]\nmode = "router"\nlisten = ["{ep}"]\nconnect = []\n'
-            f'[adapter]\nname = "zenoh"\n{gp_table}', encoding="utf-8")
+            f'[adapter]\nname = "zenoh"\n[robot.calibration]\nsimulated = true\n{gp_table}', encoding="utf-8")
         cfg = load_config(cfg_file)
         summary_file = tdir / "summary.json"
         run_s = startup_s + duration_s + 1.0

@@ -44,7 +44,7 @@ EXAMPLE_HAND_EYE_XYZ_M = (0.0, 0.0, 0.35)
 def is_placeholder(text: str) -> bool:
     """True for the template's ``REPLACE: ...`` text and for empty or to-do words."""
     t = text.strip()
-    return t.upper().startswith(PLACEHOLDER.rstrip(":")) or t.lower() in _EMPTY_WORDS
+    return t.upper().startswith(PLACEHOLDER) or t.lower() in _EMPTY_WORDS
 
 
 def template_table() -> str:

@@ -203,10 +203,10 @@ def missing_inputs(per_channel: dict[str, int]) -> str:
     can): it lacks the ticks' records or the joint states the controller steps on."""
     have = ", ".join(f"{ch} ({n})" for ch, n in sorted(per_channel.items())) or "none"
     if not per_channel.get(CH_CYCLE):
-        return (f"no '{CH_CYCLE}' records of the daemon's ticks (JSON channels found: {have}): "
-                "it was not written by the flight recorder ([recorder] enabled = true) or by "
-                "`lapctl eval --record` of lapctl 0.1 with replayable recordings, so there is "
-                "nothing to re-run")
+        return (f"no '{CH_CYCLE}' records of the daemon's ticks (JSON channels found: {have}), "
+                "so there is nothing to re-run: a replay needs a file of the flight recorder "
+                "([recorder] enabled = true) or of `lapctl eval --record` (an older eval "
+                "recorded only the live view's channels)")
     if not per_channel.get("in/joint_state"):
         return (f"no 'in/joint_state' records (channels found: {have}): the controller was "
                 "never stepped, so there is nothing to compare")

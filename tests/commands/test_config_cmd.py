@@ -141,9 +141,14 @@ def test_check_refuses_what_run_refuses(tmp_path: Path, body: str, expected: str
     assert "Traceback" not in r.stderr
 
 
+#: A filled-in calibration table (a real adapter needs one, lapctl.config.calibration).
+CALIBRATED = ('[robot.calibration]\ndate = 2025-03-14\ngeometry = "factory DH"\n'
+              'camera = "checkerboard, 25 views"\ntrocar = "lapctl calibrate trocar"\n')
+
+
 def test_check_passes_the_adaptation_with_a_wrench_source(tmp_path: Path) -> None:
     for adapter in ("sim", "zenoh"):
-        r = _check(_site(tmp_path, f'[adapter]\nname = "{adapter}"\n' + ADAPT
+        r = _check(_site(tmp_path, f'[adapter]\nname = "{adapter}"\n' + CALIBRATED + ADAPT
                          + 'wrench_timeout_s = 0.05\n'))
         assert r.returncode == 0, (adapter, r.stderr)
 
@@ -170,12 +175,15 @@ def test_config_init_writes_a_complete_real_robot_config(tmp_path: Path) -> None
     text = target.read_text()
     assert "extends" not in text.split("[robot]")[1]  # complete on its own
     assert "Before the first run, replace the values of YOUR robot" in text
+    assert "[robot.calibration]" in text
     cfg = load_config(target)
     default = load_config(REPO_ROOT / "configs" / "default.toml")
     assert cfg.adapter is not None and cfg.adapter.name == "zenoh"
     assert cfg.adapter.options == {"robot_node": "robot", "require_robot_alive": True}
     assert cfg.recorder.enabled
-    assert cfg.robot == default.robot and cfg.watchdog == default.watchdog
+    assert cfg.robot.calibration is not None and not cfg.robot.calibration.simulated
+    assert cfg.robot.model_copy(update={"calibration": None}) == default.robot
+    assert cfg.watchdog == default.watchdog
     assert cfg.controller == default.controller
     # Never overwrites silently.
     assert main(["config", "init", str(target)]) == 2

@@ -45,7 +45,7 @@ def test_wire_md_vision_node_and_robot_bridge_drive_the_daemon(tmp_path: Path) -
     cfg_path = tmp_path / "robot.toml"
     cfg_path.write_text('extends = "lapctl:default.toml"\n'
                         f'[zenoh]\nlisten = ["{endpoint(daemon_port)}"]\nconnect = ["{ep}"]\n'
-                        '[adapter]\nname = "zenoh"\n')
+                        '[adapter]\nname = "zenoh"\n[robot.calibration]\nsimulated = true\n')
     cfg = load_config(cfg_path)
     lab = router(cfg, port)
     k = keys(root_for(cfg.robot.name))

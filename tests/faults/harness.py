@@ -78,7 +78,7 @@ def write_config(tmp: Path, name: str, port: int, lab_port: int, extra: str = ""
     p.write_text(
         f'extends = "{SIM_TOML}"\n'
         f'[zenoh]\nlisten = ["{endpoint(port)}"]\nconnect = ["{endpoint(lab_port)}"]\n'
-        '[adapter]\nname = "zenoh"\n' + extra,
+        '[adapter]\nname = "zenoh"\n[robot.calibration]\nsimulated = true\n' + extra,
         encoding="utf-8",
     )
     return p

@@ -151,7 +151,7 @@ def test_vision_loss_gives_zero_velocity_within_200_ms(
     port = free_port()
     cfg_path = write_config(tmp_path, "zen", (
         f'[zenoh]\nlisten = ["{endpoint(port)}"]\nconnect = ["{endpoint(lab_port)}"]\n'
-        '[adapter]\nname = "zenoh"\n'))
+        '[adapter]\nname = "zenoh"\n[robot.calibration]\nsimulated = true\n'))
     k = keys(root_for(cfg.robot.name))
     lim = WireLimits.from_config(cfg)
     cmds = Watch(r, k.joint_velocity, lambda b: decode_joint_velocity(b, lim))
@@ -220,7 +220,7 @@ def test_sigkill_of_the_daemon_halts_the_arm(tmp_path: Path,
     port = free_port()
     cfg_path = write_config(tmp_path, "zen", (
         f'[zenoh]\nlisten = ["{endpoint(port)}"]\nconnect = ["{endpoint(lab_port)}"]\n'
-        '[adapter]\nname = "zenoh"\n'))
+        '[adapter]\nname = "zenoh"\n[robot.calibration]\nsimulated = true\n'))
     k = keys(root_for(cfg.robot.name))
     lim = WireLimits.from_config(cfg)
     js = Watch(r, k.joint_state, lambda b: decode_joint_state(b, lim))
