@@ -103,7 +103,8 @@ def write_gp_plot(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int |
             shaded = shade_active(ax, tr.t_s, tr.active) or shaded
             ax.plot(tr.t_s, tr.true_residual[:, i] * f, color="k", lw=0.6, label="true residual")
             ax.plot(tr.t_s, tr.gp_mean[:, i] * f, color=col, lw=0.9,
-                    label="GP mean (visionsafe_enhanced)")
+                    ls=st_.style("visionsafe_enhanced")["ls"],
+                    label="GP mean (visionsafe_enhanced)", gid="visionsafe_enhanced")
             ax.fill_between(tr.t_s, (tr.gp_mean[:, i] * f) - 2 * sd,
                             (tr.gp_mean[:, i] * f) + 2 * sd, color=col, alpha=0.25, lw=0,
                             label="band: GP mean ± 2 sigma")

@@ -360,7 +360,7 @@ def shade_active(ax: Any, t: np.ndarray, active: np.ndarray) -> bool:
     edges = np.flatnonzero(np.diff(np.concatenate([[0], a, [0]])))
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
     for s0, s1 in zip(edges[::2], edges[1::2], strict=True):
-        ax.axvspan(t[s0], t[s1 - 1] + dt, **st_.ACTIVE_SHADE)
+        ax.axvspan(t[s0], t[s1 - 1] + dt, gid="active", **st_.ACTIVE_SHADE)
     return True
 
 
@@ -370,7 +370,7 @@ def _line(ax: Any, x: np.ndarray, y: np.ndarray, strategy: str, k: int, *, bold:
     sty = st_.style(strategy, k)
     args: dict[str, Any] = {"color": sty["color"], "ls": sty["ls"],
                             "lw": BOLD_LW if bold else THIN_LW, "alpha": 1.0 if bold else 0.45,
-                            "zorder": 3 if bold else 2, "label": label}
+                            "zorder": 3 if bold else 2, "label": label, "gid": strategy}
     if bold and markers and x.size > 1:
         args.update(marker=sty["marker"], markevery=st_.marker_phase(strategy, x.size),
                     ms=3.2, mfc="white", mew=0.8)
@@ -425,7 +425,7 @@ def write_plots(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | N
         aspect = (lims[3] - lims[2]) / max(lims[1] - lims[0], 1.0)
         panel_w = st_.TEXT_IN / cols
         fig, axes = plt.subplots(rows, cols, squeeze=False,
-                                 figsize=(st_.TEXT_IN, rows * (panel_w * aspect + 0.55) + 0.5))
+                                 figsize=(st_.TEXT_IN, rows * (panel_w * aspect + 0.55) + 1.0))
         th = np.linspace(0, 2 * np.pi, 200)
         for ax, st in zip(axes.flat, strategies, strict=False):
             sty = st_.style(st, kidx[st])
@@ -440,7 +440,7 @@ def write_plots(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | N
                 bold = tr.seed == seed
                 ax.plot(sp[:, 0], sp[:, 1], color=sty["color"], ls=sty["ls"],
                         lw=BOLD_LW if bold else THIN_LW, alpha=1.0 if bold else 0.45,
-                        zorder=3 if bold else 2)
+                        zorder=3 if bold else 2, gid=st)
                 fvs.append(m.fovsr(sp, c, r))
                 ok = np.isfinite(sp).all(axis=1)
                 out = ok & ((sp[:, 0] < 0) | (sp[:, 0] > w) | (sp[:, 1] < 0) | (sp[:, 1] > hgt))
@@ -456,11 +456,11 @@ def write_plots(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | N
                 if bold and ok.any():
                     k0 = int(np.argmax(ok))
                     ax.plot(sp[k0, 0], sp[k0, 1], "o", color="black", ms=3.5, zorder=5)
-            title = f"{st}: FoVSR {100 * float(np.mean(fvs)):.1f}%"
+            title = f"{st}\nFoVSR {100 * float(np.mean(fvs)):.1f}%"
             if len(fvs) > 1:
                 title += f" (mean of {len(fvs)})"
             if n_out:
-                title += f"\n{n_out} samples off the image"
+                title += f", {n_out} off the image"
             ax.set_title(title, color=sty["color"])
             if n_far:
                 ax.text(0.02, 0.02, f"{n_far} samples beyond the axes", transform=ax.transAxes,
@@ -479,13 +479,12 @@ def write_plots(res: EvalResult, cfg: LapctlConfig, out_dir: Path, seed: int | N
             Line2D([], [], color="0.35", ls="--", lw=0.8, label=f"comfort circle {rc:.0f} px"),
             Line2D([], [], marker="o", color="black", ls="", ms=3.5, label="start"),
             Line2D([], [], marker="x", color="black", ls="", ms=3.5, label="off the image"),
-        ] + [Line2D([], [], lw=BOLD_LW, **_style(st, kidx[st]), label=st) for st in strategies]
-        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 4),
-                   bbox_to_anchor=(0.5, 0.0))
+        ] + [Line2D([], [], lw=BOLD_LW, **_style(st, kidx[st]), label=st, gid=st)
+             for st in strategies]
+        bottom = st_.legend_below(fig, handles, st_.TEXT_IN)
         fig.suptitle(f"{res.scenario}: image path of the true tracked point "
                      f"(disturbed; {seed_note})")
-        legend_rows = math.ceil(len(handles) / 4)
-        fig.tight_layout(rect=(0, 0.045 * legend_rows * (2 / (rows + 1)) + 0.02, 1, 1))
+        fig.tight_layout(rect=(0, bottom, 1, 1))
         files += st_.save(fig, out_dir / "image_paths", formats)
         plt.close(fig)
 
@@ -605,7 +604,7 @@ def _tip_paths(
             parts.append(f"{tool} {100 * m.fovsr(sp, c, r):.1f}%")
         mid = np.mean(np.stack(list(tr.tips_px.values())), axis=0)
         ax.plot(mid[:, 0], mid[:, 1], color=sty["color"], ls=sty["ls"], lw=BOLD_LW,
-                label="midpoint")
+                label="midpoint", gid=tr.strategy)
         parts.append(f"mid {100 * m.fovsr(mid, c, r):.1f}%")
         ax.set_title(f"{tr.strategy}\n{', '.join(parts)}", color=sty["color"])
         ax.set_xlim(0, w)

@@ -259,7 +259,8 @@ def write_sweep_plot(res: SweepResult, out_dir: Path,
                     ax.plot(res.scales, y, color=sty["color"], ls=sty["ls"],
                             lw=1.1 if noise else 0.7, marker=sty["marker"], ms=3.5,
                             mfc=sty["color"] if noise else "white", mew=0.8,
-                            label=st_.label(s, same[s], "" if noise else " (no image noise)"))
+                            label=st_.label(s, same[s], "" if noise else " (no image noise)"),
+                            gid=s)
             ax.set_xlabel("mismatch scale (1 = as shipped)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)

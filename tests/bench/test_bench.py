@@ -62,5 +62,11 @@ def test_quick_json_has_every_required_key_with_finite_numbers() -> None:
     lean = res["lean_vs_reference"]
     for v in ("lean", "lean_numpy", "reference", "lean_paced", "lean_numpy_paced"):
         assert lean[v]["cycle"]["p50"] > 0.0
+    st = res["startup"]   # issue 26: --help, ctl and status against python -c pass
+    assert set(st) >= {"python_c_pass", "help", "ctl", "status"}
+    assert all(st[k]["p50_ms"] > 0 for k in ("help", "ctl", "status"))
+    prov = res["provenance"]
+    assert prov["lapctl_version"] and len(prov["config_sha256"]) == 64
+    assert prov["command"] == "lapctl bench --quick --json"
     sp = res["eval_speed"]
     assert sp["real_time_factor"] > 0.0 and sp["s_per_simulated_min"] > 0.0
