@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -165,3 +166,29 @@ def test_memory_is_bounded_and_the_oom_score_explained() -> None:
     i = next(k for k, ln in enumerate(lines) if ln.startswith("OOMScoreAdjust="))
     comment = " ".join(ln for ln in lines[max(0, i - 6):i] if ln.startswith("#"))
     assert "MemoryMax" in comment and "OOM" in comment
+
+
+#: The unit's exposure score as `systemd-analyze security` rates it with systemd 252 (1.7, "OK"
+#: on its 0-10 scale, lower is better): a change that loosens the hardening fails here.
+MAX_EXPOSURE = 2.0
+
+
+@needs_analyze
+def test_hardening_exposure_stays_at_today_s_score(tmp_path: Path) -> None:
+    def exposure(unit: Path) -> float:
+        res = subprocess.run(["systemd-analyze", "security", "--offline=yes", "--no-pager",
+                              str(unit)], capture_output=True, text=True, timeout=60)
+        m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", res.stdout)
+        assert m, res.stdout[-2000:] + res.stderr
+        return float(m.group(1))
+
+    score = exposure(unit_with_binary(tmp_path, UNIT.read_text()))
+    assert score <= MAX_EXPOSURE, score
+    # The measure has teeth: the same unit without its sandbox scores far worse.
+    loose = "\n".join(ln for ln in UNIT.read_text().splitlines()
+                      if not ln.startswith(("Protect", "Private", "CapabilityBoundingSet",
+                                            "SystemCallFilter", "RestrictAddressFamilies",
+                                            "NoNewPrivileges")))
+    d = tmp_path / "loose"
+    d.mkdir()
+    assert exposure(unit_with_binary(d, loose)) > score + 3.0
