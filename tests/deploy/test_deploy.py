@@ -9,7 +9,6 @@ else, and finds the router again after the daemon restarts.
 from __future__ import annotations
 
 import json
-import shutil
 import threading
 import time
 import tomllib
@@ -36,8 +35,17 @@ NODES = {"vision": DEPLOY / "zenoh" / "vision-node.json5",
 
 # Keys of the example that may differ from configs/default.toml: what a deployment changes.
 DEPLOYMENT_KEYS = {
-    "adapter", "recorder", "zenoh", "sim", "watchdog.deadman_required",
+    "adapter", "recorder", "zenoh", "sim", "watchdog.deadman_required", "robot.calibration",
 }
+
+
+def calibrated(text: str) -> str:
+    """The example with its [robot.calibration] placeholders replaced, as a site does."""
+    import re
+
+    text = re.sub(r'^date = "REPLACE:.*$', "date = 2025-03-14", text, count=1, flags=re.M)
+    return re.sub(r'^(geometry|camera|trocar) = "REPLACE:.*$', r'\1 = "measured at the site"',
+                  text, flags=re.M)
 
 
 def _with_certs(tmp_path: Path, text: str, role: str, name: str = "lapctl.toml") -> Path:
@@ -63,13 +71,17 @@ def test_example_config_is_complete_and_accepted(
     assert "extends" not in data
     tables = set(LapctlConfig.model_fields) - {"sim"}
     assert tables <= set(data), f"missing tables: {sorted(tables - set(data))}"
-    # As shipped, its certificates are not there yet: config check names each missing file.
+    # As shipped, its certificates are not there yet and its calibration is placeholders:
+    # config check names each missing file and each placeholder.
     assert main(["config", "check", str(EXAMPLE)]) == 2
     err = capsys.readouterr().err
     for key in ("ca_path", "cert_path", "key_path"):
         assert f"zenoh.tls.{key}: /etc/lapctl/certs/" in err
-    # With the certificates issued as deploy/README.md says, it passes.
-    site = _with_certs(tmp_path, EXAMPLE.read_text(), "controller")
+    for key in ("date", "geometry", "camera", "trocar"):
+        assert f"robot.calibration.{key}: still the template's placeholder" in err
+    # With the certificates issued as deploy/README.md says and the calibration written, it
+    # passes.
+    site = _with_certs(tmp_path, calibrated(EXAMPLE.read_text()), "controller")
     assert main(["config", "check", str(site)]) == 0
     assert f"{site}: OK" in capsys.readouterr().out
     cfg = load_config(EXAMPLE)
@@ -111,7 +123,7 @@ def test_example_keeps_the_tuned_defaults() -> None:
 def test_console_config_is_the_example_as_a_client(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    shutil.copy(EXAMPLE, tmp_path / "lapctl.toml")
+    (tmp_path / "lapctl.toml").write_text(calibrated(EXAMPLE.read_text()))
     _with_certs(tmp_path, (DEPLOY / "console.toml").read_text(), "operator", "console.toml")
     assert main(["config", "check", str(tmp_path / "console.toml")]) == 0
     cfg = load_config(tmp_path / "console.toml")
@@ -120,7 +132,8 @@ def test_console_config_is_the_example_as_a_client(
     assert cfg.zenoh.tls is not None and cfg.zenoh.tls.cert_path.name == "operator1.crt"
     shipped = load_config(DEPLOY / "console.toml").zenoh.tls
     assert shipped is not None and shipped.cert_path.name == "console1.crt"
-    assert cfg.robot == load_config(EXAMPLE).robot
+    assert cfg.robot.model_copy(update={"calibration": None}) == load_config(
+        EXAMPLE).robot.model_copy(update={"calibration": None})
 
 
 @pytest.mark.parametrize("role", sorted(NODES))
