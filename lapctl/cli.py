@@ -68,7 +68,8 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = action.help or ""
         d = action.default
-        if ("default" in text.lower() or d is None or d is False or d == argparse.SUPPRESS
+        if ("default" in text.lower() or f"[{d}]" in text or f"({d})" in text
+                or d is None or d is False or d == argparse.SUPPRESS
                 or (not action.option_strings and action.nargs in ("*", "+"))):
             return text
         return text + " (default: %(default)s)"
@@ -115,6 +116,9 @@ EXIT_BROKEN_PIPE = 141
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lapctl`` console script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    from lapctl.provenance import set_command
+
+    set_command(argv)
     try:
         args = build_parser(selected_command(argv)).parse_args(argv)
         try:

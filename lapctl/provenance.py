@@ -64,10 +64,22 @@ def config_digest(cfg: Any) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+#: The arguments :func:`lapctl.cli.main` parsed (None: not called; then ``sys.argv``).
+_ARGV: list[str] | None = None
+
+
+def set_command(argv: list[str]) -> None:
+    """Record the arguments of this ``lapctl`` invocation (``lapctl.cli.main`` calls it, so a
+    command run in-process names its own arguments, not its host's)."""
+    global _ARGV
+    _ARGV = list(argv)
+
+
 def command_line(argv: list[str] | None = None) -> str:
     """The command line as typed: ``lapctl`` and its arguments, shell-quoted."""
-    args = list(sys.argv[1:] if argv is None else argv)
-    return shlex.join(["lapctl", *args])
+    if argv is None:
+        argv = _ARGV if _ARGV is not None else sys.argv[1:]
+    return shlex.join(["lapctl", *argv])
 
 
 def provenance(cfg: Any = None, argv: list[str] | None = None) -> dict[str, Any]:
@@ -103,5 +115,5 @@ def version_line() -> str:
     return f"lapctl {version()} ({where}; Python {platform.python_version()})"
 
 
-__all__ = ["command_line", "commit", "config_digest", "provenance", "provenance_markdown",
+__all__ = ["command_line", "commit", "set_command", "config_digest", "provenance", "provenance_markdown",
            "version", "version_line"]

@@ -115,7 +115,8 @@ def short_run_warnings(res: Any, cfg: Any, duration_s: float,
             and not any(tr.active.any() for (st, _sd, nom), tr in res.traces.items()
                         if st == s and not nom)]
     if not left:
-        who = (f"{', '.join(idle)} never moved the camera, so their FoVSR, AVSS, MAE, RMSE and "
+        who = (f"{', '.join(idle)} never moved the camera, so "
+               f"{'its' if len(idle) == 1 else 'their'} FoVSR, AVSS, MAE, RMSE and "
                "MAC are a still camera's and compare nothing" if idle else
                "the comparison says little about the barrier")
         out.append(f"the tracked instrument never left the comfort disk ({rc:g} px) in any run: "

@@ -139,3 +139,19 @@ def test_report_outcomes() -> None:
     assert rep.outcome == "same" and "same commands (1 comparisons)" in format_report(rep)
     rep.command.add(1, 1, [1.0], np.zeros(1))
     assert rep.outcome == "different" and rep.as_dict()["outcome"] == "different"
+
+
+def test_the_daemon_s_recordings_carry_provenance_too() -> None:
+    from lapctl.provenance import commit, config_digest, set_command, version
+    from lapctl.recorder import recording_metadata
+
+    cfg = load_config(REPO_ROOT / "configs" / "sim.toml")
+    set_command(["run", "--config", "lapctl:sim.toml"])
+    meta = recording_metadata(cfg)
+    assert meta["lapctl_version"] == version() and meta["commit"] == (commit() or "")
+    assert meta["config_sha256"] == config_digest(cfg)
+    assert meta["command"] == "lapctl run --config lapctl:sim.toml"
+    # The digest names the configuration: another value, another digest.
+    other = cfg.model_copy(update={"controller": cfg.controller.model_copy(
+        update={"r_weight": 0.2})})
+    assert config_digest(other) != meta["config_sha256"]

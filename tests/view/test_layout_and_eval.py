@@ -65,7 +65,13 @@ def test_eval_record_writes_an_mcap_per_run_with_the_view_channels(tmp_path: Pat
         s = reader.get_summary()
         assert s is not None and s.statistics is not None
         counts = {c.topic: s.statistics.channel_message_counts[c.id] for c in s.channels.values()}
-        assert set(counts) == set(TOPICS)
+        # The view's channels, and the tick's records a replay re-runs (issue 26).
+        assert set(TOPICS) <= set(counts)
+        tick = set(counts) - set(TOPICS)
+        assert {"cycle", "out/joint_velocity", "in/joint_state", "ctl"} <= tick
+        assert all(t in ("cycle", "out/joint_velocity", "ctl", "state", "recorder/stats")
+                   or t.startswith("in/") for t in tick), tick
+        assert counts["cycle"] == 300
         # 3 s of simulated time at 30 Hz of simulated time.
         assert counts[TOPIC_PLOTS] == 90 and counts[TOPIC_ANNOTATIONS] == 90
         anns = [(sch, m) for sch, _, m in reader.iter_messages(topics=[TOPIC_ANNOTATIONS])]
