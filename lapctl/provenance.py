@@ -19,10 +19,6 @@ Light: imports nothing beyond the standard library until asked.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
-import shlex
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,6 +40,8 @@ def version() -> str:
 def commit() -> str | None:
     """``git describe --always --dirty --tags`` of the checkout holding this package (None: not
     a git checkout, or git is not installed)."""
+    import subprocess
+
     src = Path(__file__).resolve().parent.parent
     if not (src / ".git").exists():
         return None
@@ -59,6 +57,9 @@ def commit() -> str | None:
 def config_digest(cfg: Any) -> str:
     """SHA-256 (hex) of a validated configuration (a pydantic model or a plain dict) as JSON
     with sorted keys."""
+    import hashlib
+    import json
+
     data = cfg.model_dump(mode="json") if hasattr(cfg, "model_dump") else cfg
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
@@ -77,6 +78,8 @@ def set_command(argv: list[str]) -> None:
 
 def command_line(argv: list[str] | None = None) -> str:
     """The command line as typed: ``lapctl`` and its arguments, shell-quoted."""
+    import shlex
+
     if argv is None:
         argv = _ARGV if _ARGV is not None else sys.argv[1:]
     return shlex.join(["lapctl", *argv])
@@ -115,5 +118,13 @@ def version_line() -> str:
     return f"lapctl {version()} ({where}; Python {platform.python_version()})"
 
 
-__all__ = ["command_line", "commit", "set_command", "config_digest", "provenance", "provenance_markdown",
-           "version", "version_line"]
+__all__ = [
+    "command_line",
+    "commit",
+    "config_digest",
+    "provenance",
+    "provenance_markdown",
+    "set_command",
+    "version",
+    "version_line",
+]

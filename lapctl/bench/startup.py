@@ -41,24 +41,33 @@ def commands(port: int) -> dict[str, list[str]]:
     }
 
 
-def _time_once(argv: list[str]) -> tuple[float, int]:
+def _time_once(argv: list[str]) -> tuple[float, float, int]:
+    """Wall time [s], CPU time of the child (user + system) [s] and its exit code."""
+    import os
+
     t0 = time.perf_counter()
-    r = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       timeout=60, check=False)
-    return time.perf_counter() - t0, r.returncode
+    p = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    p.returncode = os.waitstatus_to_exitcode(status)
+    return wall, ru.ru_utime + ru.ru_stime, p.returncode
 
 
 def measure_startup(runs: int = 20,
                     progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """``{name: {p50_ms, p99_ms, ratio_p50, exit}}`` per command, ``python_c_pass`` included,
-    and whether each lapctl command's median and p99 are within :data:`TARGET_S`."""
+    """``{name: {p50_ms, p99_ms, ratio_p50, cpu_p50_ms, exit}}`` per command (wall time, its
+    median over ``python -c pass``'s, the child's CPU time: user + system, which the machine's
+    load changes less than the wall time), ``python_c_pass`` included, and whether each lapctl
+    command's p99 is within :data:`TARGET_S`."""
     cmds = commands(_free_port())
     samples: dict[str, list[float]] = {k: [] for k in cmds}
+    cpu: dict[str, list[float]] = {k: [] for k in cmds}
     codes: dict[str, set[int]] = {k: set() for k in cmds}
     for _ in range(runs):
         for name, argv in cmds.items():
-            dt, rc = _time_once(argv)
+            dt, c, rc = _time_once(argv)
             samples[name].append(dt)
+            cpu[name].append(c)
             codes[name].add(rc)
         if progress is not None:
             progress(1)
@@ -72,6 +81,7 @@ def measure_startup(runs: int = 20,
         p50, p99 = (float(x) for x in np.percentile(a, (50.0, 99.0)))
         row: dict[str, Any] = {"p50_ms": round(p50, 1), "p99_ms": round(p99, 1),
                                "ratio_p50": round(p50 / (base * 1e3), 2) if base > 0 else None,
+                               "cpu_p50_ms": round(float(np.median(cpu[name])) * 1e3, 1),
                                "exit": sorted(codes[name])}
         if name != "python_c_pass":
             row["met"] = bool(p99 <= TARGET_S * 1e3)
@@ -81,13 +91,14 @@ def measure_startup(runs: int = 20,
 
 def startup_text(s: dict[str, Any]) -> str:
     """A few lines for people."""
-    lines = [f"start-up, {s['runs']} runs each (median / p99 [ms], median over python -c pass):"]
+    lines = [f"start-up, {s['runs']} runs each (wall median / p99 [ms], median over python -c "
+             "pass, CPU median [ms]):"]
     for name in ("python_c_pass", "help", "ctl", "status"):
         r = s[name]
         tail = "" if name == "python_c_pass" else (
             f"   {'within' if r['met'] else 'OVER'} {s['target_s'] * 1e3:.0f} ms at p99")
-        lines.append(f"  {name:14s} {r['p50_ms']:7.1f} {r['p99_ms']:7.1f}   x{r['ratio_p50']}"
-                     + tail)
+        lines.append(f"  {name:14s} {r['p50_ms']:7.1f} {r['p99_ms']:7.1f}   x{r['ratio_p50']:<6}"
+                     f" cpu {r['cpu_p50_ms']:6.1f}" + tail)
     return "\n".join(lines)
 
 

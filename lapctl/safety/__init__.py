@@ -1,8 +1,45 @@
-"""Safety: the supervisor state machine with the watchdog rules, and the final command filter."""
+"""Safety: the supervisor state machine with the watchdog rules, and the final command filter.
 
-from lapctl.safety.filter import SafetyFilter
-from lapctl.safety.states import FAULT_REASONS, HOLD_REASONS, Reason, SupervisorState, Transition
-from lapctl.safety.supervisor import CycleCheck, Supervisor
+The names below are imported lazily (PEP 562): ``lapctl status`` reads the states
+(:mod:`lapctl.safety.states`, a leaf) without loading the filter and its kinematics.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from lapctl.safety.filter import SafetyFilter
+    from lapctl.safety.states import (
+        FAULT_REASONS,
+        HOLD_REASONS,
+        Reason,
+        SupervisorState,
+        Transition,
+    )
+    from lapctl.safety.supervisor import CycleCheck, Supervisor
+
+_LAZY = {
+    "SafetyFilter": "lapctl.safety.filter",
+    "FAULT_REASONS": "lapctl.safety.states",
+    "HOLD_REASONS": "lapctl.safety.states",
+    "Reason": "lapctl.safety.states",
+    "SupervisorState": "lapctl.safety.states",
+    "Transition": "lapctl.safety.states",
+    "CycleCheck": "lapctl.safety.supervisor",
+    "Supervisor": "lapctl.safety.supervisor",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "FAULT_REASONS",

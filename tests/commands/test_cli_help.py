@@ -171,3 +171,20 @@ def test_wire_doc_names_the_config_the_example_daemon_needs() -> None:
     # Every plain `lapctl ctl enable` in the doc names its config (or is the command's synopsis).
     for m in re.finditer(r"`lapctl ctl enable( [^`]*)?`", text):
         assert "--config" in (m.group(1) or ""), m.group(0)
+
+
+@pytest.mark.parametrize("cmd", [["ctl", "enable"], ["status", "--once"]])
+def test_client_commands_load_no_controller_stack(cmd: list[str]) -> None:
+    """What ctl and status import to their first connection attempt: the config, the wire
+    codecs and Zenoh; not the controller, the safety filter, scipy, numba or matplotlib (the
+    time itself: `lapctl bench --startup`)."""
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "lapctl", *cmd, "--connect",
+                        endpoint(free_port())], capture_output=True, text=True, timeout=120,
+                       cwd=REPO_ROOT, check=False)
+    assert r.returncode == 2, r.stderr[-2000:]
+    mods = {ln.split("|")[-1].strip() for ln in r.stderr.splitlines()
+            if ln.startswith("import time:")}
+    assert "lapctl.wire" in mods and "zenoh" in mods        # the parse worked
+    for heavy in ("scipy", "numba", "matplotlib", "filterpy", "mcap", "lapctl.controller",
+                  "lapctl.safety.filter", "lapctl.kinematics", "lapctl.daemon.node"):
+        assert heavy not in mods, heavy
