@@ -230,8 +230,9 @@ def write_sweep_plot(res: SweepResult, out_dir: Path,
                      formats: Sequence[str] = ("png",)) -> list[Path]:
     """``sweep``: each metric against the scale, one curve per strategy in its one style
     (:mod:`lapctl.eval.style`: colour, line style, marker); image noise on: filled markers,
-    off: open markers and a thinner line. Curves that are equal are named in the legend. In
-    each of ``formats``, at the text width of a two-column paper."""
+    off: open markers and a thinner line. Each strategy's points are shifted sideways by a
+    small fixed offset, so that equal values stand side by side, and a panel whose curves are
+    equal says so. In each of ``formats``, at the text width of a two-column paper."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -243,33 +244,51 @@ def write_sweep_plot(res: SweepResult, out_dir: Path,
     cols = 4
     rows = (n + cols - 1) // cols
     strategies = list(res.strategies)
+    span = (max(res.scales) - min(res.scales)) or 1.0
+    shift = {s: 0.03 * span * (k - (len(strategies) - 1) / 2) for k, s in enumerate(strategies)}
     with plt.rc_context(st_.paper_rc()):
-        fig, axes = plt.subplots(rows, cols, figsize=(st_.TEXT_IN, 1.75 * rows + 0.3))
+        fig, axes = plt.subplots(rows, cols, figsize=(st_.TEXT_IN, 1.8 * rows + 0.6),
+                                 sharex=True)
         flat = list(np.atleast_1d(axes).ravel())
+        equal: dict[str, list[str]] = {}   # "a = b = c" -> the panels where those are equal
         for ax, (key, label) in zip(flat, SWEEP_METRICS, strict=False):
             for noise in res.noises:
                 ys = {s: np.array([res.mean(sc, noise, s, key) * (100.0 if key == "fovsr" else 1.0)
                                    for sc in res.scales]) for s in strategies}
+                ys = {s: y for s, y in ys.items() if np.isfinite(y).any()}
                 same = st_.equal_curves(ys)
-                for k, s in enumerate(strategies):
-                    y = ys[s]
-                    if not np.isfinite(y).any():
-                        continue
+                for s, y in ys.items():
+                    k = strategies.index(s)
                     sty = st_.style(s, k)
-                    ax.plot(res.scales, y, color=sty["color"], ls=sty["ls"],
-                            lw=1.1 if noise else 0.7, marker=sty["marker"], ms=3.5,
-                            mfc=sty["color"] if noise else "white", mew=0.8,
-                            label=st_.label(s, same[s], "" if noise else " (no image noise)"),
-                            gid=s)
-            ax.set_xlabel("mismatch scale (1 = as shipped)")
+                    ax.plot(np.asarray(res.scales) + shift[s], y, color=sty["color"],
+                            ls=sty["ls"], lw=1.1 if noise else 0.7, marker=sty["marker"],
+                            ms=3.5, mfc=sty["color"] if noise else "white", mew=0.8,
+                            label=s + ("" if noise else " (no image noise)"), gid=s)
+                groups: dict[str, list[str]] = {}
+                for s in ys:
+                    if same[s]:
+                        groups.setdefault(same[s][0], [same[s][0]]).append(s)
+                for g in groups.values():
+                    name = " = ".join(g) + ("" if noise else " (no image noise)")
+                    if label not in equal.setdefault(name, []):
+                        equal[name].append(label)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
+        for ax in flat[max(0, n - cols):n]:
+            ax.set_xlabel("mismatch scale")
+            ax.xaxis.set_tick_params(labelbottom=True)
         for ax in flat[n:]:
             ax.axis("off")
         handles, labels = flat[0].get_legend_handles_labels()
         (flat[n] if len(flat) > n else flat[0]).legend(handles, labels, loc="center")
-        fig.suptitle(f"{res.scenario}: metrics against the size of the model error")
-        fig.tight_layout()
+        fig.suptitle(f"{res.scenario}: metrics against the size of the model error (scale 1 = "
+                     "the scenario as shipped)")
+        note = ("Points of each strategy are shifted sideways so that equal values stand side "
+                "by side." + "".join(f" Equal: {g} ({', '.join(p)})." for g, p in equal.items()))
+        fig.text(0.01, 0.005, note, ha="left", va="bottom", wrap=True, fontsize=st_.FONT_PT - 1)
+        lines = 1 + len(note) // 150
+        fig.tight_layout(rect=(0, min(0.3, (0.14 * lines + 0.05) / fig.get_size_inches()[1]),
+                               1, 1))
         out_dir.mkdir(parents=True, exist_ok=True)
         paths: list[Path] = st_.save(fig, out_dir / "sweep", formats)
         plt.close(fig)

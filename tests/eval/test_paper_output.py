@@ -190,9 +190,11 @@ def test_equal_curves_are_named_and_their_markers_apart(
             style.BOLD_LW}
     a, b = bold["classical"].get_markevery(), bold["no_controller"].get_markevery()
     assert a[1] == b[1] and a[0] != b[0]          # same step, another phase
-    sweep_labels = [t.get_text() for ax in dict(figs)["sweep"].axes if ax.get_legend()
-                    for t in ax.get_legend().get_texts()]
-    assert "visionsafe (= classical)" in sweep_labels
+    sweep = dict(figs)["sweep"]
+    note = " ".join(t.get_text() for t in sweep.texts)
+    assert "Equal: classical = visionsafe (FoVSR [%])." in note
+    xs = {ln.get_gid(): tuple(ln.get_xdata()) for ln in sweep.axes[0].get_lines()}
+    assert xs["visionsafe"] != xs["classical"]      # equal values side by side, not on top
 
 
 def test_figures_fit_a_two_column_paper(run: tuple[EvalResult, Any], tmp_path: Path) -> None:
