@@ -91,6 +91,13 @@ class Adapter(ABC):
     Options: ClassVar[type[Strict]] = NoOptions
     publishes_commands: ClassVar[bool] = False
     reads_joint_state: ClassVar[bool] = False
+    #: The input channels the adapter provides itself from :meth:`read` (``in/joint_state``,
+    #: ``in/instruments``, ...): the daemon does not subscribe them. ``reads_joint_state``
+    #: adds ``in/joint_state``.
+    supplies: ClassVar[frozenset[str]] = frozenset()
+    #: Messages per channel :meth:`read` returns per call at most (the daemon counts a read
+    #: that fills it as ``ring_full``).
+    read_ring: ClassVar[int] = 64
     #: Where ``in/wrench`` (the flange F/T sensor the trocar adaptation needs, docs/wire.md)
     #: comes from with this adapter; "" when it has none: ``robot.trocar.adapt`` is refused.
     wrench_source: ClassVar[str] = ""
@@ -250,11 +257,12 @@ class Adapter(ABC):
         self._on_write(qd, int(valid_until_ns))
         self.counters["writes"] += 1
 
-    def read(self) -> list[bytes]:
-        """The robot's joint states read since the last call, oldest first, as ``in/joint_state``
-        messages (schema v1, lapctl order and units, the robot's stamp): the tick checks them
-        like any input. [] when none (or not configured). Never raises: a failed read is
-        counted (``read_errors``) and gives []."""
+    def read(self) -> list[Any]:
+        """What the adapter read since the last call, oldest first: ``in/joint_state`` payloads
+        (bytes; schema v1, lapctl order and units, the robot's stamp), or ``(channel,
+        payload)`` pairs for the channels in :attr:`supplies`. The tick checks them like any
+        input. [] when none (or not configured). Never raises: a failed read is counted
+        (``read_errors``) and gives []."""
         if self.lifecycle is Lifecycle.UNCONFIGURED or self.lifecycle is Lifecycle.FINALIZED:
             return []
         try:
@@ -320,8 +328,8 @@ class Adapter(ABC):
     def _on_activate(self) -> None:  # noqa: B027 - optional hook
         """Prepare to accept commands."""
 
-    def _on_read(self) -> list[bytes]:
-        """The joint-state messages received since the last call (adapters that read)."""
+    def _on_read(self) -> list[Any]:
+        """The messages received since the last call (adapters that read; see :meth:`read`)."""
         return []
 
     @abstractmethod

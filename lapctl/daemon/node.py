@@ -127,6 +127,7 @@ class Daemon:
         self._now0_ns = 0
         self._virtual = False
         self._subs: dict[str, Any] = {}
+        self._supplied_cache: frozenset[str] | None = None
 
         # Publishers and entities (declared in start()).
         self._pub_cmd: Any = None
@@ -236,9 +237,10 @@ class Daemon:
         key_of = {"in/keypoints": k.keypoints, "in/joint_state": k.joint_state,
                   "in/instruments": k.instruments, "in/target": k.target,
                   "in/deadman": k.deadman, "in/wrench": k.wrench}
+        supplied = self._supplied()
         for ch in channels(self.cfg):
-            if ch == "in/joint_state" and getattr(self.adapter, "reads_joint_state", False):
-                continue  # the adapter reads the robot's state itself
+            if ch in supplied:
+                continue  # the adapter reads it from the robot itself
             self._subs[ch] = s.declare_subscriber(key_of[ch], ring(INPUT_RING))
         self._estop_sub = s.declare_subscriber(k.estop, ring(ESTOP_RING))
         if self._frame_event is not None:
@@ -426,12 +428,19 @@ class Daemon:
         pc = time.perf_counter_ns
         t_end = pc() + INPUT_BUDGET_NS
         read = getattr(self.adapter, "read", None)
-        if read is not None and getattr(self.adapter, "reads_joint_state", False):
-            payloads = read()
-            for payload in payloads:
-                tick.offer("in/joint_state", payload, now_ns)
-            if len(payloads) >= getattr(self.adapter, "read_ring", 1 << 30):
-                tick.inputs.joint_state.note_ring_full()
+        if read is not None and self._supplied():
+            # Items are in/joint_state payloads (bytes) or (channel, payload) pairs.
+            per_channel: dict[str, int] = {}
+            for item in read():
+                ch, payload = item if isinstance(item, tuple) else ("in/joint_state", item)
+                if ch not in tick.inputs.table:
+                    continue
+                tick.offer(ch, payload, now_ns)
+                per_channel[ch] = per_channel.get(ch, 0) + 1
+            ring = getattr(self.adapter, "read_ring", 1 << 30)
+            for ch, count in per_channel.items():
+                if count >= ring:
+                    tick.inputs.table[ch].mailbox.note_ring_full()
         for ch, sub in self._subs.items():
             inp = tick.inputs.table[ch]
             n = 0
@@ -443,6 +452,16 @@ class Daemon:
                 tick.offer(ch, sample.payload.to_bytes(), now_ns)
             if n >= inp.drain:
                 inp.mailbox.note_ring_full()
+
+    def _supplied(self) -> frozenset[str]:
+        """The input channels the adapter provides itself (``supplies``, and ``in/joint_state``
+        for one that ``reads_joint_state``)."""
+        if self._supplied_cache is None:
+            sup = set(getattr(self.adapter, "supplies", ()))
+            if getattr(self.adapter, "reads_joint_state", False):
+                sup.add("in/joint_state")
+            self._supplied_cache = frozenset(sup)
+        return self._supplied_cache
 
     def _try_enable(self, now_ns: int) -> None:
         wd = self.cfg.watchdog
