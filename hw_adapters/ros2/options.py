@@ -104,7 +104,7 @@ class Ros2Options(Strict):
     home_timeout_s: PositiveFloat = 60.0
     home_settle_s: PositiveFloat = 0.3
     # The instrument arms whose tips feed in/instruments.
-    psms: Annotated[list[PsmOptions], Field(max_length=8)] = []
+    psms: Annotated[list[PsmOptions], Field(default_factory=list, max_length=8)]
 
     @model_validator(mode="after")
     def _check(self) -> Ros2Options:

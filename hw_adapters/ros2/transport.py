@@ -208,7 +208,7 @@ class RosNode:
         """A subscriber of ``topic`` on a ring of ``ring`` samples (latched: with history)."""
         key = self.layout.key(topic, typename)
         eid = self._eid()
-        handler = zenoh.handlers.RingChannel(ring)
+        handler: Any = zenoh.handlers.RingChannel(ring)
         if qos.latched:
             sub = zext.declare_advanced_subscriber(
                 self.session, key, handler,
