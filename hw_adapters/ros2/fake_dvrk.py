@@ -341,7 +341,7 @@ class FakeDvrk:
     def summary(self) -> dict[str, Any]:
         """Ground truth of the run: per tip in-view fractions, commands, faults."""
         with self._lock:
-            st, homed, busy = self._operating_state()
+            st, homed, _ = self._operating_state()
             return {"profile": self.opts.profile, "state": st, "arm_state": self.arm_state,
                     "homed": homed, "tips": {k: v.as_dict() for k, v in self.scores.items()},
                     "servo_jp_accepted": self.accepted, "servo_jp_ignored": self.ignored,
@@ -663,6 +663,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--summary-json", type=Path, default=None,
                     help="write the ground truth (per tip in-view fractions) here at the end")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--connect-timeout", type=float, default=120.0,
+                    help="wait this long for the daemon's router [s]")
     args = ap.parse_args(argv)
 
     cfg = load_config(resolve_ref(args.config, None))
@@ -672,7 +674,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg = cfg.model_copy(update={"adapter": cfg.adapter.model_copy(
             update={"options": options})})
     endpoint = args.connect or cfg.zenoh.listen[0]
-    session = open_fake_session(cfg, endpoint)
+    deadline = time.monotonic() + args.connect_timeout
+    while True:
+        try:
+            session = open_fake_session(cfg, endpoint)
+            break
+        except Exception as e:
+            if time.monotonic() > deadline:
+                print(f"fake dVRK: no Zenoh router at {endpoint}: {e}", file=sys.stderr)
+                return 1
+            time.sleep(0.5)
     fake = FakeDvrk(session, cfg, camera=not args.no_camera,
                     camera_noise_px=args.camera_noise_px, loop_tracks=not args.no_loop,
                     seed=args.seed, own_session=True)

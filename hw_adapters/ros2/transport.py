@@ -115,6 +115,14 @@ STREAM_QOS = QoS(reliable=True, latched=False, depth=1)
 LATCHED_QOS = QoS(reliable=True, latched=True, depth=1)
 
 
+def entity_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: str,
+                 enclave: str, namespace: str, node: str, topic: str, dds_type: str,
+                 type_hash: str, qos: QoS) -> str:
+    """rmw_zenoh's liveliness token of a publisher (``MP``) or subscription (``MS``)."""
+    return (f"{ADMIN_SPACE}/{domain_id}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/"
+            f"{mangle(namespace)}/{node}/{mangle(topic)}/{dds_type}/{type_hash}/{qos.keyexpr()}")
+
+
 @dataclass(frozen=True)
 class TopicLayout:
     """How topic names become Zenoh keys for one profile.
@@ -171,11 +179,9 @@ class RosNode:
 
     def token_key(self, kind: str, eid: int, topic: str, typename: str, qos: QoS) -> str:
         """The liveliness token of one entity (``MP`` or ``MS``)."""
-        d = self.layout.domain_id
-        return (f"{ADMIN_SPACE}/{d}/{self.zid}/{self.node_id}/{eid}/{kind}/"
-                f"{mangle(self.enclave)}/{mangle(self.node_namespace)}/{self.node_name}/"
-                f"{mangle(topic)}/{dds_type_name(typename)}/{self.types.type_hash(typename)}/"
-                f"{qos.keyexpr()}")
+        return entity_token(self.layout.domain_id, self.zid, self.node_id, eid, kind,
+                            self.enclave, self.node_namespace, self.node_name, topic,
+                            dds_type_name(typename), self.types.type_hash(typename), qos)
 
     def _eid(self) -> int:
         with self._lock:
@@ -368,5 +374,5 @@ __all__ = [
     "ADMIN_SPACE", "ATTACHMENT_LEN", "LATCHED_QOS", "PROFILES", "STREAM_QOS", "Attachment",
     "AttachmentError", "Graph", "GraphEntity", "Profile", "QoS", "RosNode", "RosPublisher",
     "RosSubscriber", "TopicLayout", "decode_attachment", "demangle", "encode_attachment",
-    "mangle", "parse_token",
+    "entity_token", "mangle", "parse_token",
 ]
