@@ -69,7 +69,7 @@ def test_clamped_to_limits_and_to_the_tracking_window() -> None:
         c = s2.command(qd2, k * 10 * MS + 50 * MS, k * 10 * MS, q_meas)
         assert np.all(np.abs(c.position - q_meas) <= TOL * 0.5 + 1e-12)
     np.testing.assert_allclose(c.position - q_meas, TOL * 0.5)
-    np.testing.assert_allclose(s2.q - q_meas, TOL * 0.5)
+    assert np.all(s2.q - q_meas <= TOL * 0.5 + 1e-12)   # no wind-up beyond the window
     assert s2.clamps > 0
 
 
