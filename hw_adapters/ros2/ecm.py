@@ -49,6 +49,7 @@ class ServoIntegrator:
         self._t_ns = 0
         self._qd = np.zeros(n)
         self._until_ns = 0
+        self._target_ns = 0
         self.seeded = False
         self.clamps = 0
 
@@ -58,6 +59,7 @@ class ServoIntegrator:
         self._t_ns = int(now_ns)
         self._qd = np.zeros_like(self.q)
         self._until_ns = 0
+        self._target_ns = int(now_ns)
         self.seeded = True
 
     def _advance(self, now_ns: int) -> None:
@@ -92,14 +94,17 @@ class ServoIntegrator:
         qd = np.where(clamped, 0.0, qd)
         self.q = q_now
         self._qd, self._until_ns = qd, int(valid_until_ns)
+        self._target_ns = int(now_ns) + lead_ns
         if clamped.any():
             self.clamps += 1
         return ServoCommand(target, qd, clamped)
 
     def hold(self, now_ns: int) -> ServoCommand:
-        """The zero command: where the integration stands now, zero velocity; nothing more is
-        integrated until the next :meth:`command`."""
-        self._advance(now_ns)
+        """The zero command: where the integration stands now (never past the last target sent),
+        zero velocity; nothing more is integrated until the next :meth:`command`."""
+        # Not beyond the last target: a position-driven arm went no further than that.
+        self._advance(min(int(now_ns), self._target_ns))
+        self._t_ns = max(self._t_ns, int(now_ns))
         self._qd = np.zeros_like(self.q)
         self._until_ns = 0
         return ServoCommand(self.q.copy(), np.zeros_like(self.q), np.zeros(self.q.shape, bool))

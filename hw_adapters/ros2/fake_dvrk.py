@@ -115,7 +115,8 @@ class Snapshot:
 
 @dataclass
 class _Servo:
-    mono: float
+    mono: float        # receive time (monotonic) [s]
+    stamp_ns: int      # the sender's header stamp [ns]
     target: Array
     moved: bool
 
@@ -143,6 +144,7 @@ class _Psm:
     T_base_in_psm: Array
     pub: RosPublisher | None = None
     p_base: Array = field(default_factory=lambda: np.zeros(3))
+    last_stamp_ns: int = 0
 
 
 class FakeDvrk:
@@ -208,6 +210,8 @@ class FakeDvrk:
         self.servo_log: list[_Servo] = []
         self.hold_log: list[float] = []
         self._pause_measured_until = -math.inf
+        #: Samples published per topic (tests: nothing while no subscriber is matched).
+        self.published: dict[str, int] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -321,6 +325,11 @@ class FakeDvrk:
         """Publish ``text`` on ``error`` (and go to FAULT, as the arm does on its errors)."""
         with self._lock:
             self._error(text, fault)
+
+    def command(self, text: str) -> None:
+        """A ``state_command`` as if it came over ROS (the console's ``disable``, ...)."""
+        with self._lock:
+            self._state_command(text)
 
     def pause_measured(self, duration_s: float) -> None:
         """Publish no ``measured_js`` for ``duration_s``."""
@@ -480,7 +489,7 @@ class FakeDvrk:
             # The names are ignored: the order is the arm's.
             target = np.clip(m.position, self.q_min, self.q_max)
             moved = bool(np.any(np.abs(target - self.goal) > 1e-9))
-            self.servo_log.append(_Servo(time.monotonic(), target.copy(), moved))
+            self.servo_log.append(_Servo(time.monotonic(), m.stamp_ns, target.copy(), moved))
             del self.servo_log[:-20000]
             if self.arm_state == "HOMING":
                 continue   # the homing trajectory owns the setpoint
@@ -533,6 +542,8 @@ class FakeDvrk:
                 pp = p.T_base_in_psm[:3, :3] @ p.p_base + p.T_base_in_psm[:3, 3]
                 p.pub.put(self.types.pose_stamped(pp, (0.0, 0.0, 0.0, 1.0), stamp_ns=now,
                                                   frame_id=p.frame_id), now)
+                p.last_stamp_ns = now
+                self.published[p.arm] = self.published.get(p.arm, 0) + 1
         if self._scoring:
             self._score()
         if self.camera_on and k % self.camera_every == 0:
@@ -600,6 +611,7 @@ class FakeDvrk:
         pub = self.pubs[name]
         if name == "operating_state" or self._matched(pub):
             pub.put(cdr, time.time_ns())
+            self.published[name] = self.published.get(name, 0) + 1
 
     def _publish_operating_state(self, force: bool = False) -> None:
         st = self._operating_state()
