@@ -150,7 +150,7 @@ def test_config_problems_name_their_toml_path() -> None:
     bare = cfg.model_copy(update={"adapter": cfg.adapter.model_copy(update={"options": opts})})
     assert [p for p, _ in Ros2Adapter.check_config(bare)] == [
         "adapter.options.measured_js_timeout_s"]
-    with pytest.raises(AdapterError, match="adapter.options.measured_js_timeout_s"):
+    with pytest.raises(AdapterError, match=r"adapter\.options\.measured_js_timeout_s"):
         Ros2Adapter(bare)
 
 
@@ -269,7 +269,7 @@ def test_robot_error_faults(lab: Lab, profile: str) -> None:
     a, fake = _up(lab, profile)
     fake.inject_error("ECM: PID tracking error (injected)")  # type: ignore[attr-defined]
     assert wait_until(lambda: not a.health()[0], EVENTUALLY_S)
-    ok, why = a.health()
+    _, why = a.health()
     assert "robot error: ECM: PID tracking error (injected)" in why
     with pytest.raises(AdapterError, match="command refused"):
         a.write(np.array([0.1, 0.0, 0.0, 0.0]), time.time_ns() + 50 * MS)

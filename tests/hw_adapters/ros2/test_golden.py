@@ -32,9 +32,9 @@ from hw_adapters.ros2.cdr import (
 )
 from hw_adapters.ros2.transport import (
     ATTACHMENT_LEN,
+    AttachmentError,
     QoS,
     TopicLayout,
-    AttachmentError,
     decode_attachment,
     encode_attachment,
     entity_token,
