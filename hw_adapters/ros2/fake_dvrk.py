@@ -199,6 +199,7 @@ class FakeDvrk:
         self._last_op: tuple[str, bool, bool] | None = None
         self._last_warn = -math.inf
         self.t = 0.0
+        self._dt_step = 0.0
         self._track_t0: float | None = None
         self._scoring = False
         self.scores: dict[str, TipScore] = {}
@@ -285,11 +286,18 @@ class FakeDvrk:
                 self.session.close()
 
     def _run(self) -> None:
+        self.run_for(None)
+
+    def run_for(self, duration_s: float | None) -> None:
+        """Run until :meth:`stop_running` or ``duration_s``. The arm's time is the wall clock
+        (a step that comes late integrates the time that passed)."""
+        t0 = time.monotonic() - self.t
+        end = None if duration_s is None else time.monotonic() + duration_s
         t_next = time.monotonic()
         k = 0
-        while not self._stop.is_set():
+        while not self._stop.is_set() and (end is None or time.monotonic() < end):
             with self._lock:
-                self._step(k)
+                self._step(k, time.monotonic() - t0)
             k += 1
             t_next += self.dt
             delay = t_next - time.monotonic()
@@ -297,23 +305,6 @@ class FakeDvrk:
                 self._stop.wait(delay)
             else:
                 t_next = time.monotonic()  # behind: do not run a burst of catch-up steps
-
-    def run_for(self, duration_s: float | None) -> None:
-        """Run on the calling thread until :meth:`stop_running` or ``duration_s``."""
-        end = None if duration_s is None else time.monotonic() + duration_s
-        self._stop.clear()
-        t_next = time.monotonic()
-        k = 0
-        while not self._stop.is_set() and (end is None or time.monotonic() < end):
-            with self._lock:
-                self._step(k)
-            k += 1
-            t_next += self.dt
-            delay = t_next - time.monotonic()
-            if delay > 0:
-                self._stop.wait(delay)
-            else:
-                t_next = time.monotonic()
 
     def stop_running(self) -> None:
         self._stop.set()
@@ -507,10 +498,13 @@ class FakeDvrk:
             self.v_m = np.zeros(self.n)
             return
         self.q_sp = self.goal.copy()
-        a = 1.0 - math.exp(-self.dt / self.lag_s)
+        dt = self._dt_step
+        if dt <= 0.0:
+            return
+        a = 1.0 - math.exp(-dt / self.lag_s)
         q_prev = self.q_m.copy()
-        self.q_m = self.q_m + self.v_ff * self.dt * (1.0 - a) + (self.q_sp - self.q_m) * a
-        self.v_m = (self.q_m - q_prev) / self.dt
+        self.q_m = self.q_m + self.v_ff * dt * (1.0 - a) + (self.q_sp - self.q_m) * a
+        self.v_m = (self.q_m - q_prev) / dt
         if pid_on:
             err = np.abs(self.q_sp - self.q_m)
             over = err - self.tolerance
@@ -519,8 +513,10 @@ class FakeDvrk:
                 self._error(f"ECM: PID tracking error on joint {j} ({self.joints[j]}): "
                             f"{err[j]:.3f} > {self.tolerance[j]:g}", True)
 
-    def _step(self, k: int) -> None:
-        self.t = k * self.dt
+    def _step(self, k: int, t: float) -> None:
+        """One step at arm time ``t`` [s] (``k``: the step's index)."""
+        self._dt_step = min(max(t - self.t, 0.0), 0.1)
+        self.t = t
         if self.graph is not None:
             self.graph.poll()
         self._apply_commands()

@@ -68,7 +68,7 @@ def test_read_joint_state_by_name_and_tips_in_base(lab: Lab, profile: str) -> No
     fake._thread.join(5.0)  # type: ignore[attr-defined]
     while wait_until(lambda: bool(a.read()), 0.3):
         pass  # what was on the way
-    fake._step(10_000)  # type: ignore[attr-defined]  # one more step, on this thread
+    fake._step(10_000, fake.t + 0.01)  # type: ignore[attr-defined]  # one more, here
     last: dict[str, bytes] = {}
 
     def both() -> bool:

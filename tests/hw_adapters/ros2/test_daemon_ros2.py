@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -89,9 +90,11 @@ def test_end_to_end_tracks_both_psm_tips(tmp_path: Path, profile: str, toml: str
     truth = json.loads(fake_json.read_text())
     summ = json.loads(daemon_json.read_text())
     tips = truth["tips"]
+    holds = Counter(t["reason"] for t in summ["transitions"] if t["to"] == "hold")
     print(f"\n{profile}: ground truth in view {tips}, track {truth['track_s']:.1f} s, "
-          f"{truth['servo_jp_accepted']} servo_jp; daemon FoVSR {summ['fovsr']}, "
-          f"faults {summ['faults']}, holds {summ.get('holds')}, cycles {summ['cycles']}")
+          f"{truth['servo_jp_accepted']} servo_jp; daemon FoVSR (estimated) {summ.get('fovsr_estimated')}, "
+          f"faults {summ['faults']}, holds {dict(holds)}, cycles {summ['cycles']}, "
+          f"skipped {summ.get('skipped')}, load {os.getloadavg()[0]:.1f}")
     assert truth["profile"] == profile and truth["arm_state"] == "HOMED"
     assert truth["track_s"] >= 41.0          # the whole recording was played
     for tool in ("tool1", "tool2"):
