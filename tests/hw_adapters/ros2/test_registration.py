@@ -17,7 +17,7 @@ def test_recovers_a_known_registration_within_the_noise() -> None:
     rng = np.random.default_rng(3)
     R_true = rpy_to_matrix([0.3, -0.4, 1.1])
     t_true = np.array([0.12, -0.05, 0.02])
-    p_psm = rng.uniform(-0.05, 0.05, (40, 3)) + [0.0, 0.0, 0.15]
+    p_psm = rng.uniform(-0.05, 0.05, (40, 3)) + np.array([0.0, 0.0, 0.15])
     noise = rng.normal(0.0, 0.001, (40, 3))
     p_base = p_psm @ R_true.T + t_true + noise
     T, rms = fit_registration(p_psm, p_base)
