@@ -236,8 +236,13 @@ class Ros2Adapter(Adapter):
         self._poll()
         if self._name_problem:
             raise AdapterError(f"adapter ros2: {self._name_problem}")
-        now = time.monotonic()
-        if not self._ready_for(now, o.home_settle_s):
+        if self._op_ready_since is not None:
+            # Ready, but not for home_settle_s yet (homed by someone just now, or the trap):
+            # wait that out; `home` to an arm already homed would do nothing.
+            self._wait(lambda: self._op_ready_since is None
+                       or self._ready_for(time.monotonic(), o.home_settle_s),
+                       time.monotonic() + o.home_settle_s + 1.0)
+        if not self._ready_for(time.monotonic(), o.home_settle_s):
             self._command("enable")
             deadline = time.monotonic() + o.enable_timeout_s
             if not self._wait(lambda: self._op is not None and self._op.state == "ENABLED",

@@ -204,6 +204,7 @@ class FakeDvrk:
         self._scoring = False
         self.scores: dict[str, TipScore] = {}
         self.accepted = 0
+        self.homings = 0
         self.ignored = 0
         self.holds = 0
         self.undecodable = 0
@@ -376,6 +377,7 @@ class FakeDvrk:
         self.arm_state = state
         self._phase_t = self.t
         if state == "HOMING":
+            self.homings += 1
             dist = float(np.max(np.abs(self.home_goal - self.q_sp)))
             dur = max(self.timing.min_homing_s, dist / self.timing.homing_speed)
             self._homing = (self.q_sp.copy(), self.home_goal.copy(), dur)

@@ -60,6 +60,18 @@ def test_activate_waits_out_the_homing_trap(lab: Lab, profile: str) -> None:
     assert fake.snapshot().arm_state == "HOMED"  # type: ignore[attr-defined]
 
 
+def test_an_arm_homed_before_activation_is_not_homed_again(lab: Lab, profile: str) -> None:
+    cfg = ros2_cfg(profile)
+    fake = lab.fake(cfg)
+    fake.command("home")  # type: ignore[attr-defined]  # the console homed it
+    assert wait_until(lambda: fake.snapshot().arm_state == "HOMED", EVENTUALLY_S)  # type: ignore[attr-defined]
+    a = lab.adapter(cfg)
+    a.configure()
+    a.activate()
+    assert fake.homings == 1  # type: ignore[attr-defined]
+    assert a.health() == (True, "")
+
+
 def test_read_joint_state_by_name_and_tips_in_base(lab: Lab, profile: str) -> None:
     a, fake = _up(lab, profile)
     lim = WireLimits.from_config(a.cfg)
