@@ -61,13 +61,32 @@ from hw_adapters.ros2.transport import (
 )
 from lapctl.config.models import LapctlConfig, Strict
 from lapctl.exceptions import AdapterError
-from lapctl.spine.ratelog import RateLimitedLog
 from lapctl.wire.encode import Sequencer, encode_instruments, encode_joint_state
 
 _log = logging.getLogger("lapctl.adapter.ros2")
 _POLL_S = 0.005  # waiting step of configure() / activate() (not in the loop)
 JOINT_STATE_CH = "in/joint_state"
 INSTRUMENTS_CH = "in/instruments"
+
+
+class _Throttle:
+    """One log line per key and second at most (the hardware side may not use the spine's
+    rate-limited log: tests/spine/test_layering.py)."""
+
+    def __init__(self, every_s: float = 1.0) -> None:
+        self.every_s = every_s
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+
+    def log(self, level: int, key: str, msg: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -1e9) < self.every_s:
+            self._held[key] = self._held.get(key, 0) + 1
+            return
+        held = self._held.pop(key, 0)
+        self._last[key] = now
+        _log.log(level, "%s%s", msg, f" ({held} like it in the last {self.every_s:g} s)"
+                 if held else "")
 
 
 @dataclass
@@ -87,9 +106,8 @@ class Ros2Adapter(Adapter):
     publishes_commands = False
     #: The inputs this adapter provides itself (the daemon does not subscribe them).
     supplies: ClassVar[frozenset[str]] = frozenset({JOINT_STATE_CH, INSTRUMENTS_CH})
-    reads_joint_state = True
     #: Messages per channel :meth:`read` returns per call at most.
-    read_ring = 64
+    read_ring: ClassVar[int] = 64
     wrench_source = ""
 
     # ------------------------------------------------------------------ static checks
@@ -153,7 +171,7 @@ class Ros2Adapter(Adapter):
                                      1.0 / cfg.loop.rate_hz)
         self._regs = {p.arm: (p.registration()[:3, :3], p.registration()[:3, 3]) for p in o.psms}
         self._lock = threading.RLock()
-        self._ratelog = RateLimitedLog(_log, 1.0)
+        self._ratelog = _Throttle(1.0)
         self.node: RosNode | None = None
         self._subs: dict[str, RosSubscriber] = {}
         self._pubs: dict[str, RosPublisher] = {}
@@ -289,7 +307,7 @@ class Ros2Adapter(Adapter):
 
     # ------------------------------------------------------------------ read
 
-    def _on_read(self) -> list[Any]:
+    def _on_read(self) -> list[tuple[str, bytes]]:
         self._poll()
         out: list[tuple[str, bytes]] = []
         with self._lock:

@@ -70,12 +70,12 @@ from hw_adapters.ros2.transport import (
 )
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
+from lapctl.eval.metrics import inside_fov
 from lapctl.kinematics.transforms import invert_transform
 from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.sim.paths import SampledPath
 from lapctl.sim.replay import endovis_path
 from lapctl.sim.scenario import EndoVisInstrument, load_scenario
-from lapctl.spine.fov import fov_margin_px, inside_fov
 from lapctl.wire.encode import Sequencer, encode_keypoints
 from lapctl.wire.keys import keys, root_for
 
@@ -576,7 +576,7 @@ class FakeDvrk:
             if pc[2] <= 1e-6:
                 continue
             s = cam.project(pc)
-            if inside_fov(fov_margin_px(s, self.center, self.radius)):
+            if bool(inside_fov(s, self.center, self.radius)[0]):
                 sc.in_fov += 1
             if 0 <= s[0] <= cam.width_px and 0 <= s[1] <= cam.height_px:
                 sc.in_image += 1
