@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import math
 import signal
 import sys
@@ -85,6 +86,7 @@ ECM_HOME_GOAL = (0.0, 0.0, 0.12, 0.0)
 #: The tracks the PSMs follow (the scenario's two EndoVis instruments).
 TRACKS_SCENARIO = "endovis-two-tools-kinematics"
 _WARN_EVERY_S = 2.0
+_log = logging.getLogger("lapctl.fake_dvrk")
 
 
 @dataclass(frozen=True)
@@ -204,6 +206,7 @@ class FakeDvrk:
         self._scoring = False
         self.scores: dict[str, TipScore] = {}
         self.accepted = 0
+        self.crashed = ""
         self.homings = 0
         self.ignored = 0
         self.holds = 0
@@ -298,7 +301,12 @@ class FakeDvrk:
         k = 0
         while not self._stop.is_set() and (end is None or time.monotonic() < end):
             with self._lock:
-                self._step(k, time.monotonic() - t0)
+                try:
+                    self._step(k, time.monotonic() - t0)
+                except Exception as e:  # a bug of the fake: say it loudly, stop the arm
+                    self.crashed = f"{type(e).__name__}: {e}"
+                    _log.exception("fake dVRK: step %d failed; the fake stops", k)
+                    return
             k += 1
             t_next += self.dt
             delay = t_next - time.monotonic()
@@ -350,6 +358,7 @@ class FakeDvrk:
                     "dropped_no_attachment": sum(s.dropped_no_attachment
                                                  for s in self.subs.values()),
                     "errors": list(self.errors_sent), "track_s": self._track_time(),
+                    "crashed": self.crashed,
                     "q_measured": self.q_m.tolist()}
 
     # ------------------------------------------------------------------ the arm
@@ -576,7 +585,7 @@ class FakeDvrk:
             if pc[2] <= 1e-6:
                 continue
             s = cam.project(pc)
-            if bool(inside_fov(s, self.center, self.radius)[0]):
+            if bool(inside_fov(s[None, :], self.center, self.radius)[0]):
                 sc.in_fov += 1
             if 0 <= s[0] <= cam.width_px and 0 <= s[1] <= cam.height_px:
                 sc.in_image += 1
@@ -715,6 +724,9 @@ def main(argv: list[str] | None = None) -> int:
     tips = ", ".join(f"{k} in view {v['in_fov'] * 100:.2f}%" for k, v in summary["tips"].items())
     print(f"fake dVRK: {summary['arm_state']}, {summary['servo_jp_accepted']} servo_jp "
           f"accepted; {tips}", file=sys.stderr)
+    if summary["crashed"]:
+        print(f"fake dVRK: crashed: {summary['crashed']}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -66,11 +66,13 @@ class Lab:
     def close(self) -> None:
         for a in self.adapters:
             a.close()
+        crashed = [f.crashed for f in self.fakes if f.crashed]
         for f in self.fakes:
             f.close()
         for s in self.sessions:
             s.close()
         self.session.close()
+        assert not crashed, f"the fake dVRK crashed: {crashed}"
 
 
 @pytest.fixture()

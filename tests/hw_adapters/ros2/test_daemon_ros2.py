@@ -148,6 +148,7 @@ class Rig:
         self.daemon.shutdown()
         self.fake.close()
         self.session.close()
+        assert not self.fake.crashed, self.fake.crashed
 
 
 @pytest.fixture()
