@@ -333,6 +333,57 @@ class GPConfig(Strict):
         return v
 
 
+class ActuatorConfig(Strict):
+    """The arm's actuator learned from its joint state (issue 27; :mod:`lapctl.gp.actuator`): per
+    joint a dead band, a gain and a first-order lag identified online from the command, the
+    measured joint velocity and position (no image data), and a GP on what they leave."""
+
+    # Identification: the per-joint statistics forget with this time constant [s].
+    memory_s: PositiveFloat = 10.0
+    # Dead bands are searched in [0, dead_band_max_rad_s] at this resolution [rad/s].
+    dead_band_max_rad_s: PositiveFloat = 0.03
+    dead_band_resolution_rad_s: PositiveFloat = 0.0005
+    # Lag time constants are searched from 0 to lag_max_s [s].
+    lag_max_s: PositiveFloat = 0.3
+    # Ridge toward the identity model (no dead band, gain 1, no lag), in samples' worth (of a
+    # third of dead_band_max_rad_s each): keeps a joint without data at the identity.
+    prior_samples: NonNegFloat = 1.0
+    # Confidence per joint: none below half of confident_samples samples outside the dead band
+    # (within the memory), full at confident_samples; none while the gain's relative std is
+    # above max_gain_rel_std. Not confident: the model contributes nothing (identity).
+    confident_samples: Annotated[int, Field(ge=2, le=100000)] = 200
+    max_gain_rel_std: PositiveFloat = 0.1
+    # Process noise of the lag state's filter [rad/s per cycle].
+    state_noise_std_rad_s: PositiveFloat = 0.001
+    # The parameters are refitted every refit_every cycles.
+    refit_every: Annotated[int, Field(ge=1, le=1000)] = 10
+    # Feed-forward compensation: the command departs from the plan by at most this [rad/s];
+    # planned velocities below inverse_min_rad_s are not lifted over the whole dead band.
+    max_correction_rad_s: PositiveFloat = 0.1
+    inverse_min_rad_s: NonNegFloat = 0.0005
+    # GP on the physical model's residual of the executed (mean) joint velocity, per joint, on
+    # inputs (command, lag state) [rad/s]: its kernel ("none": off) and values are chosen by
+    # marginal likelihood on a calibration run (lapctl.gp.actuator_gp.fit_actuator_gp).
+    gp_kernel: Literal["none", "squared_exponential"] = "squared_exponential"
+    gp_window: Annotated[int, Field(ge=2, le=200)] = 30
+    gp_sample_every: Annotated[int, Field(ge=1, le=1000)] = 5
+    gp_signal_variance: PositiveFloat = 1.0e-6
+    gp_length_scales_rad_s: Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)] = [
+        0.05, 0.05]
+    gp_noise_variance: PositiveFloat = 2.5e-5
+    # The GP's mean is used where its posterior variance is below (1 - gp_min_confidence) of
+    # its prior (else zero), and never beyond max_correction_rad_s.
+    gp_min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+
+    @model_validator(mode="after")
+    def _check(self) -> ActuatorConfig:
+        if self.dead_band_resolution_rad_s > self.dead_band_max_rad_s:
+            raise ValueError("dead_band_resolution_rad_s is above dead_band_max_rad_s")
+        if self.dead_band_max_rad_s / self.dead_band_resolution_rad_s > 1000:
+            raise ValueError("dead_band_max_rad_s / dead_band_resolution_rad_s above 1000 bins")
+        return self
+
+
 class EstimatorConfig(Strict):
     """Kalman filter on the tracked image point (state [s; s_dot_inst], f-units)."""
 
@@ -548,6 +599,7 @@ class LapctlConfig(Strict):
     fov: FovConfig
     controller: ControllerConfig
     gp: GPConfig = GPConfig()
+    actuator: ActuatorConfig = ActuatorConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     loop: LoopConfig = LoopConfig()
     watchdog: WatchdogConfig

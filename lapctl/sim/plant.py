@@ -74,6 +74,14 @@ def friction_velocity(qd: Array, coulomb_rad_s: float, viscous_ratio: float) -> 
     return np.sign(qd) * np.maximum(np.abs(qd) - coulomb_rad_s, 0.0) * (1.0 - viscous_ratio)
 
 
+def friction_velocity_inverse(v: Array, coulomb_rad_s: float, viscous_ratio: float) -> Array:
+    """The command whose :func:`friction_velocity` is ``v``: ``sign(v) (coulomb + |v| / (1 -
+    viscous_ratio))`` (a dead band makes even a small velocity need more than ``coulomb``);
+    zero for zero."""
+    v = np.asarray(v, dtype=float)
+    return np.asarray(np.sign(v) * (coulomb_rad_s + np.abs(v) / (1.0 - viscous_ratio)))
+
+
 @dataclass
 class SimObservation:
     """What the plant shows at ``t_s``.
@@ -248,6 +256,11 @@ class SimPlant:
     def q_motor_rad(self) -> Array:
         """Motor-side joint angles [rad], what the robot reports."""
         return self._q_motor.copy()
+
+    def actuator_state(self) -> Array:
+        """The TRUE lag state: the motor velocity the cable lag has reached (n,) [rad/s]
+        (noise-free; ``observe().qd_rad_s`` adds the step's process noise)."""
+        return self._qd_lag.copy()
 
     @property
     def done(self) -> bool:
@@ -637,5 +650,6 @@ __all__ = [
     "SimPlant",
     "effective_disturbances",
     "friction_velocity",
+    "friction_velocity_inverse",
     "stream_rng",
 ]

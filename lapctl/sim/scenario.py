@@ -335,10 +335,13 @@ class Scenario(Strict):
     would (with 10% DH error the true camera sits centimetres away, and a scene fixed in ``base``
     would start out of view); ``"absolute"`` takes base-frame coordinates literally in the true plant.
     ``duration_s`` unset = until the last instrument has finished its path.
+    ``held_out``: motion nobody tuned to (issue 27): its figures are reported, never used to
+    choose a default or a value (the ``heldout-*`` scenarios).
     """
 
     name: str = ""
     description: str = ""
+    held_out: bool = False
     config: Path = Path("lapctl:default.toml")
     duration_s: PositiveFloat | None = None
     plant_substep_s: PositiveFloat = 0.001
