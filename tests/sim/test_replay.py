@@ -38,6 +38,8 @@ ENDOVIS_DIR = configs_dir() / "scenarios" / "data" / "endovis15-pose"
 def test_endovis_data_ships_with_licence() -> None:
     for n in (1, 2, 3, 4):
         assert (ENDOVIS_DIR / f"train{n}.csv").is_file()
+    for n in (1, 2, 3, 4, 5, 6):  # the test sequences (issue 27's held-out scenarios)
+        assert (ENDOVIS_DIR / f"test{n}.csv").is_file()
     assert "MIT License" in (ENDOVIS_DIR / "LICENSE").read_text()
     readme = (ENDOVIS_DIR / "README.md").read_text()
     assert "EndoVisPoseAnnotation" in readme and "Du et al." in readme

@@ -152,3 +152,32 @@ def test_models_are_frozen() -> None:
         scn.duration_s = 3.0  # type: ignore[misc]
     assert isinstance(scn.instruments[0], ScriptedInstrument)
     assert isinstance(scn, Scenario)
+
+
+def test_held_out_scenarios_use_motion_no_other_scenario_uses() -> None:
+    """Issue 27: the held-out real-motion scenarios load, say so, and replay recorded tracks
+    (file, tool) that no tuned scenario replays."""
+    names = available_scenarios()
+    held = [n for n in names if n.startswith("heldout-")]
+    assert len(held) >= 4
+
+    def tracks(name: str) -> set[tuple[str, str]]:
+        scn = load_scenario(name)
+        out = set()
+        for inst in scn.instruments:
+            if isinstance(inst, EndoVisInstrument):
+                assert inst.data_path is not None
+                f = inst.data_path if inst.data_path.is_file() else (
+                    inst.data_path / f"train{inst.sequence}.csv")
+                out.add((f.resolve().name, inst.tool))
+        return out
+
+    tuned: set[tuple[str, str]] = set()
+    for n in names:
+        if not n.startswith("heldout-"):
+            assert not load_scenario(n).held_out, n
+            tuned |= tracks(n)
+    for n in held:
+        assert load_scenario(n).held_out, n
+        mine = tracks(n)
+        assert mine and not (mine & tuned), (n, mine & tuned)
