@@ -100,28 +100,31 @@ def errors(run: dict[str, Any]) -> dict[str, Any]:
 
 
 def cost(cfg: LapctlConfig, U: np.ndarray, model: ActuatorModel) -> dict[str, float]:
-    """Per-cycle cost [us] of update + predict + plan_commands + compensate on a learnt model,
-    fed the recorded commands (the work of one controller cycle)."""
+    """Per-cycle cost [us, this thread's CPU time: preemption by other processes not counted] of
+    a controller cycle's use of a learnt model fed the recorded commands: ``update``, then
+    ``plan_commands`` (the compensated commands along the horizon, their executed velocity and
+    variance: the prediction and the command of phase 2; ``compensate`` is its first row), and
+    ``predict`` alone (the prediction-only variant), each with its median and p99."""
     Np = cfg.controller.horizon_np
     dt = 1.0 / cfg.loop.rate_hz
     rng = np.random.default_rng(0)
     q = np.zeros(U.shape[1])
-    times = {"update": [], "predict": [], "plan_commands": [], "compensate": [], "total": []}
+    clock = time.thread_time_ns
+    times: dict[str, list[float]] = {"update": [], "plan_commands": [], "predict": [],
+                                     "cycle": []}
     for k in range(1, U.shape[0] - Np):
         qd = U[k - 1] + rng.normal(0.0, 0.005, U.shape[1])
         q = q + U[k - 1] * dt
         plan = U[k : k + Np]
-        t0 = time.perf_counter_ns()
+        t0 = clock()
         model.update(q, qd, U[k - 1], dt)
-        t1 = time.perf_counter_ns()
-        model.predict(plan)
-        t2 = time.perf_counter_ns()
+        t1 = clock()
         model.plan_commands(plan, U[k - 1])
-        t3 = time.perf_counter_ns()
-        model.compensate(plan, U[k - 1])
-        t4 = time.perf_counter_ns()
-        for key, a, b in (("update", t0, t1), ("predict", t1, t2), ("plan_commands", t2, t3),
-                          ("compensate", t3, t4), ("total", t0, t4)):
+        t2 = clock()
+        model.predict(plan)
+        t3 = clock()
+        for key, a, b in (("update", t0, t1), ("plan_commands", t1, t2), ("predict", t2, t3),
+                          ("cycle", t0, t2)):
             times[key].append((b - a) / 1e3)
     out: dict[str, float] = {}
     for key, v in times.items():
@@ -167,10 +170,10 @@ def main() -> int:
 
     # 2. The GP's kernel and values on the calibration run's residuals, as the GP sees them
     # online: inputs (command, the model's lag state), target the encoders' mean velocity over
-    # the step minus the physical model's (every 5th cycle after the first 10 s; the last is
+    # the step minus the physical model's (every 20th cycle after the first 10 s; the last is
     # left out: no next position).
     Zs, ys = [], []
-    sl = slice(1000, -1, 5)
+    sl = slice(1000, -1, 20)
     for j in range(cfg.robot.n_joints):
         Zs.append(np.stack([cal["u"][sl, j], cal["state"][sl, j]], axis=1))
         ys.append(cal["measured"][sl, j] - cal["pred"][sl, j])
