@@ -363,14 +363,16 @@ class ActuatorConfig(Strict):
     inverse_min_rad_s: NonNegFloat = 0.0005
     # GP on the physical model's residual of the executed (mean) joint velocity, per joint, on
     # inputs (command, lag state) [rad/s]: its kernel ("none": off) and values are chosen by
-    # marginal likelihood on a calibration run (lapctl.gp.actuator_gp.fit_actuator_gp).
-    gp_kernel: Literal["none", "squared_exponential"] = "squared_exponential"
+    # marginal likelihood on a calibration run (lapctl.gp.actuator_gp.fit_actuator_gp). On the
+    # simulator (30 s of excitation, paper-sim's actuator) the structure leaves only noise: the
+    # squared exponential gains 1.3 nats over white noise (< 3), so "none", noise 1.9e-5.
+    gp_kernel: Literal["none", "squared_exponential"] = "none"
     gp_window: Annotated[int, Field(ge=2, le=200)] = 30
     gp_sample_every: Annotated[int, Field(ge=1, le=1000)] = 5
     gp_signal_variance: PositiveFloat = 1.0e-6
     gp_length_scales_rad_s: Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)] = [
         0.05, 0.05]
-    gp_noise_variance: PositiveFloat = 2.5e-5
+    gp_noise_variance: PositiveFloat = 1.9e-5
     # The GP's mean is used where its posterior variance is below (1 - gp_min_confidence) of
     # its prior (else zero), and never beyond max_correction_rad_s.
     gp_min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
