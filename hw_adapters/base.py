@@ -79,18 +79,26 @@ class HardwareLimits:
 class Adapter(ABC):
     """A robot behind the daemon: takes joint velocity commands [rad/s] with a validity time.
 
-    Subclasses set ``name``, optionally ``Options`` (a strict pydantic model of
-    ``[adapter.options]``) and ``publishes_commands`` (True when the adapter itself sends
-    ``out/joint_velocity``, so the daemon does not publish a second copy), and implement the
-    ``_on_*`` hooks. Adapters own both directions (ros2_control's read -> update -> write): one
-    with ``reads_joint_state`` returns the robot's state from :meth:`read` each tick; for one
-    without it the daemon subscribes to ``in/joint_state`` itself.
+    It satisfies :class:`lapctl.spine.ports.AdapterPort`. Subclasses set ``name``, optionally
+    ``Options`` (a strict pydantic model of ``[adapter.options]``) and the capabilities below,
+    and implement the ``_on_*`` hooks. Adapters own both directions (ros2_control's read ->
+    update -> write):
+
+    - ``supplies``: the input channels (``in/joint_state``, ``in/instruments``, ...) the adapter
+      reads from the robot itself and returns from :meth:`read` each tick; the daemon does not
+      subscribe to those keys (it subscribes to every other input the config reads);
+    - ``read_ring``: the most messages of one channel :meth:`read` returns per call (its
+      receive ring); a channel that returned that many is counted ``ring_full`` (older ones may
+      be lost unread); 0 when the adapter hands only the newest message;
+    - ``publishes_commands``: the adapter itself sends ``out/joint_velocity``, so the daemon
+      does not publish a second copy.
     """
 
     name: ClassVar[str] = "adapter"
     Options: ClassVar[type[Strict]] = NoOptions
     publishes_commands: ClassVar[bool] = False
-    reads_joint_state: ClassVar[bool] = False
+    supplies: ClassVar[frozenset[str]] = frozenset()
+    read_ring: ClassVar[int] = 0
     #: Where ``in/wrench`` (the flange F/T sensor the trocar adaptation needs, docs/wire.md)
     #: comes from with this adapter; "" when it has none: ``robot.trocar.adapt`` is refused.
     wrench_source: ClassVar[str] = ""
@@ -250,19 +258,34 @@ class Adapter(ABC):
         self._on_write(qd, int(valid_until_ns))
         self.counters["writes"] += 1
 
-    def read(self) -> list[bytes]:
-        """The robot's joint states read since the last call, oldest first, as ``in/joint_state``
-        messages (schema v1, lapctl order and units, the robot's stamp): the tick checks them
-        like any input. [] when none (or not configured). Never raises: a failed read is
-        counted (``read_errors``) and gives []."""
+    def read(self) -> list[tuple[str, bytes]]:
+        """What the adapter read from the robot since the last call, oldest first per channel,
+        as ``(channel, payload)`` pairs: ``channel`` one of :attr:`supplies` (e.g.
+        ``"in/joint_state"``), ``payload`` a schema v1 message of that key (lapctl order and
+        units, the robot's stamp), offered to the tick exactly as a subscriber's payload (the
+        tick checks it like any input). [] when none (or not configured).
+
+        Never raises: a failed read is counted (``read_errors``) and gives []; a pair on a
+        channel the adapter does not declare in :attr:`supplies` is dropped, counted
+        (``read_errors``) and said in :attr:`message`.
+        """
         if self.lifecycle is Lifecycle.UNCONFIGURED or self.lifecycle is Lifecycle.FINALIZED:
             return []
         try:
-            return self._on_read()
+            got = self._on_read()
         except Exception as e:
             self.counters["read_errors"] += 1
             self.message = f"read failed: {type(e).__name__}: {e}"
             return []
+        supplies = self.supplies
+        if all(ch in supplies for ch, _ in got):
+            return got
+        bad = sorted({str(ch) for ch, _ in got if ch not in supplies})
+        self.counters["read_errors"] += 1
+        self.message = (f"read gave messages on {', '.join(bad)}, not among the channels the "
+                        f"adapter supplies ({', '.join(sorted(supplies)) or 'none'}): dropped")
+        _log.error("adapter %s: %s", self.name, self.message)
+        return [(ch, p) for ch, p in got if ch in supplies]
 
     def stopped_since_write(self) -> bool:
         """True when :meth:`stop` or :meth:`estop` ran since the current :meth:`write` began
@@ -320,8 +343,9 @@ class Adapter(ABC):
     def _on_activate(self) -> None:  # noqa: B027 - optional hook
         """Prepare to accept commands."""
 
-    def _on_read(self) -> list[bytes]:
-        """The joint-state messages received since the last call (adapters that read)."""
+    def _on_read(self) -> list[tuple[str, bytes]]:
+        """The ``(channel, payload)`` pairs read since the last call (adapters that supply
+        inputs, :attr:`supplies`)."""
         return []
 
     @abstractmethod

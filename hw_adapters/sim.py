@@ -330,7 +330,7 @@ class SimAdapter(Adapter):
 
     name = "sim"
     Options = SimOptions
-    reads_joint_state = True
+    supplies = frozenset({"in/joint_state"})  # the newest one (read_ring 0)
     wrench_source = "the simulated flange F/T sensor (the plant's body wall), on in/wrench"
 
     @classmethod
@@ -387,7 +387,7 @@ class SimAdapter(Adapter):
         # A robot reports its state from the moment its link is up, before any command.
         self.runner.start()
 
-    def _on_read(self) -> list[bytes]:
+    def _on_read(self) -> list[tuple[str, bytes]]:
         r = self.runner
         if r is None:
             return []
@@ -395,7 +395,7 @@ class SimAdapter(Adapter):
         if k == self._js_read:
             return []
         self._js_read = k
-        return [js]
+        return [("in/joint_state", js)]
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:
         assert self.runner is not None

@@ -4,7 +4,8 @@ The driver subscribes to ``lapctl/<robot>/out/joint_velocity`` (schema v1: ``qd`
 ``valid_until_ns``), publishes ``in/joint_state`` (and ``in/wrench`` from a flange F/T sensor
 when the trocar adapts, ``robot.trocar.adapt``) and halts by itself when ``valid_until_ns``
 passes without a newer command. The adapter subscribes to ``in/joint_state`` itself and hands the
-newest message to the tick each cycle (:meth:`read`; a ring of one: the newest state counts). ``stop()`` sends a zero command that is already expired.
+messages to the tick each cycle (:meth:`read`: ``supplies`` ``in/joint_state``, up to
+``read_ring`` a tick). ``stop()`` sends a zero command that is already expired.
 With ``require_robot_alive``, the adapter is unhealthy (the supervisor faults) while the
 driver's liveliness token ``alive/<robot_node>`` is absent.
 """
@@ -43,9 +44,9 @@ class ZenohAdapter(Adapter):
     name = "zenoh"
     Options = ZenohAdapterOptions
     publishes_commands = True
+    supplies = frozenset({"in/joint_state"})
     #: Joint-state messages :meth:`read` returns per tick at most (its ring's size).
     read_ring = 64
-    reads_joint_state = True
     wrench_source = "the robot bridge's in/wrench (the daemon subscribes)"
 
     @classmethod
@@ -103,13 +104,13 @@ class ZenohAdapter(Adapter):
         now = time.time_ns()
         self._pub.put(encode_joint_velocity(qd, valid_until_ns, seq=self._seq(), stamp_ns=now))
 
-    def _on_read(self) -> list[bytes]:
+    def _on_read(self) -> list[tuple[str, bytes]]:
         sub = self._js_sub
         if sub is None:
             return []
-        out: list[bytes] = []
+        out: list[tuple[str, bytes]] = []
         while len(out) < self.read_ring and (sample := sub.try_recv()) is not None:
-            out.append(sample.payload.to_bytes())
+            out.append(("in/joint_state", sample.payload.to_bytes()))
         return out
 
     def _on_write(self, qd_rad_s: Array, valid_until_ns: int) -> None:

@@ -60,7 +60,8 @@ class ToumaiAdapter(Adapter):
     # The daemon keeps publishing out/joint_velocity as its record of the command; the arm
     # listens on bridge/cmd only, with the enable's session and nonce.
     publishes_commands = False
-    reads_joint_state = True
+    # The bridge's newest state, as in/joint_state (read_ring 0: only the newest is kept).
+    supplies = frozenset({"in/joint_state"})
     # No wrench: the Toumai camera arm pivots about its mechanical RCM (wrench_problems).
     wrench_source = ""
 
@@ -313,7 +314,7 @@ class ToumaiAdapter(Adapter):
                 self.tracking.command(np.zeros(self.n) if qd_rad_s is None else qd_rad_s,
                                       stamp_ns, valid_until_ns)
 
-    def _on_read(self) -> list[bytes]:
+    def _on_read(self) -> list[tuple[str, bytes]]:
         with self._lock:
             new, self._new_js = self._new_js, None
         if new is None:
@@ -324,7 +325,7 @@ class ToumaiAdapter(Adapter):
         if pub is not None:  # for observers; no lock held here
             pub.put(payload)
             self.counters["joint_state_republished"] += 1
-        return [payload]
+        return [("in/joint_state", payload)]
 
     def _on_stop(self) -> None:
         with self._lock:

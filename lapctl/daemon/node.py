@@ -27,18 +27,20 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from hw_adapters.base import Adapter
 from lapctl.config.models import LapctlConfig
 from lapctl.controller.types import CycleOutput
+from lapctl.daemon.estop import ESTOP_RING, EstopInput
 from lapctl.daemon.sdnotify import Notifier
 from lapctl.daemon.stall import StallWatchdog
+from lapctl.exceptions import AdapterError
 from lapctl.messages import CtlReply, Deadman, InstrumentTips, JointState
 from lapctl.safety import SafetyFilter, Supervisor, SupervisorState, Transition
-from lapctl.safety.estop_input import ESTOP_RING, EstopInput
 from lapctl.security.audit import AuditLog, Caller
 from lapctl.security.ctlguard import CtlGate, GuardLimits
 from lapctl.spine import Tick, TickResult
 from lapctl.spine.clock import ClockTick, FixedRateClock
-from lapctl.spine.inputs import INPUT_BUDGET_NS, INPUT_RING, channels
+from lapctl.spine.inputs import CHANNELS, INPUT_BUDGET_NS, INPUT_RING, channels
 from lapctl.spine.mailbox import Mailbox
 from lapctl.spine.ports import ControllerPort, RecorderPort
 from lapctl.spine.ratelog import RateLimitedLog
@@ -77,7 +79,7 @@ class Daemon:
         cfg: LapctlConfig,
         *,
         session: zenoh.Session,
-        adapter: Any,
+        adapter: Adapter,
         controller: ControllerPort,
         recorder: RecorderPort | None = None,
         notifier: Notifier | None = None,
@@ -127,6 +129,12 @@ class Daemon:
         self._now0_ns = 0
         self._virtual = False
         self._subs: dict[str, Any] = {}
+        unknown = sorted(adapter.supplies - set(CHANNELS))
+        if unknown:
+            raise AdapterError(f"adapter {adapter.name} supplies {', '.join(unknown)}: not "
+                               f"input channels (known: {', '.join(CHANNELS)})")
+        # The inputs the adapter reads from the robot itself (the rest comes from subscribers).
+        self._supplied = frozenset(adapter.supplies) & frozenset(channels(cfg))
 
         # Publishers and entities (declared in start()).
         self._pub_cmd: Any = None
@@ -237,15 +245,15 @@ class Daemon:
                   "in/instruments": k.instruments, "in/target": k.target,
                   "in/deadman": k.deadman, "in/wrench": k.wrench}
         for ch in channels(self.cfg):
-            if ch == "in/joint_state" and getattr(self.adapter, "reads_joint_state", False):
-                continue  # the adapter reads the robot's state itself
+            if ch in self._supplied:
+                continue  # the adapter reads it from the robot itself (Adapter.read)
             self._subs[ch] = s.declare_subscriber(key_of[ch], ring(INPUT_RING))
         self._estop_sub = s.declare_subscriber(k.estop, ring(ESTOP_RING))
         if self._frame_event is not None:
             ev = self._frame_event
             self._frame_sub = s.declare_subscriber(k.keypoints, lambda _sample: ev.set())
         self._ctl_q = s.declare_queryable(k.ctl, ring(CTL_RING))
-        if not getattr(self.adapter, "publishes_commands", False):
+        if not self.adapter.publishes_commands:
             self._pub_cmd = s.declare_publisher(
                 k.joint_velocity, priority=zenoh.Priority.REAL_TIME,
                 congestion_control=zenoh.CongestionControl.DROP, express=False)
@@ -265,8 +273,8 @@ class Daemon:
         self._t_start_mono = time.monotonic_ns()
         self.stall.start()
         self.notifier.ready()
-        _log.info("lapctl daemon up: %s, adapter %s, %.0f Hz", k.root,
-                  getattr(self.adapter, "name", "?"), self.cfg.loop.rate_hz)
+        _log.info("lapctl daemon up: %s, adapter %s, %.0f Hz", k.root, self.adapter.name,
+                  self.cfg.loop.rate_hz)
 
     def run(self, duration_s: float | None = None) -> dict[str, Any]:
         """:meth:`start`, loop until :meth:`request_stop` (or ``duration_s``), shut down;
@@ -352,7 +360,7 @@ class Daemon:
             self.times.add_ns("publish", time.perf_counter_ns() - t2)
         except Exception as e:
             healthy = False
-            self._cycle_failed(now_ns, e)
+            self._cycle_failed(now_ns, tick, e)
         dt_ns = time.perf_counter_ns() - t0
         self.times.add_ns("cycle", dt_ns)
         if tick.index > 0:
@@ -380,20 +388,20 @@ class Daemon:
         except Exception as e:
             self._ratelog.log(logging.ERROR, "view", f"view snapshot failed: {e!r}")
 
-    def _cycle_failed(self, now_ns: int, e: Exception) -> None:
-        """An exception outside the tick (polling, publishing): zero, count, log; never raises."""
-        err = f"{type(e).__name__}: {e}"
-        with contextlib.suppress(Exception):
-            self.tick.counters["cycle_errors"] += 1
-            self.tick.last_error = err
-        self._zero(now_ns, err)
-        with contextlib.suppress(Exception):
-            self.tick.supervisor.note_cycle_error(now_ns, err)
-        self._ratelog.log(logging.ERROR, "cycle", f"cycle error (zero velocity sent): {e!r}")
+    def _cycle_failed(self, now_ns: int, tick: ClockTick, e: Exception) -> None:
+        """An exception outside the tick (polling, publishing): the tick's :meth:`~Tick.fail`
+        (zero to the adapter, counted, logged), and the zero on ``out/joint_velocity``; never
+        raises."""
+        r = self.tick.fail(now_ns, e, index=tick.index, late=tick.late)
+        self._publish_zero(r.send_ns, r.valid_until_ns)
 
     def _zero(self, now_ns: int, error: str = "") -> None:
         """Zero velocity to the adapter (the tick's zero path) and on ``out/joint_velocity``."""
         send_ns, valid_until, _ = self.tick.zero(now_ns, error)
+        self._publish_zero(send_ns, valid_until)
+
+    def _publish_zero(self, send_ns: int, valid_until: int) -> None:
+        """A zero command on ``out/joint_velocity`` (when the daemon publishes); never raises."""
         try:
             if self._pub_cmd is not None:
                 self._pub_cmd.put(encode_joint_velocity(
@@ -425,13 +433,8 @@ class Daemon:
         tick = self.tick
         pc = time.perf_counter_ns
         t_end = pc() + INPUT_BUDGET_NS
-        read = getattr(self.adapter, "read", None)
-        if read is not None and getattr(self.adapter, "reads_joint_state", False):
-            payloads = read()
-            for payload in payloads:
-                tick.offer("in/joint_state", payload, now_ns)
-            if len(payloads) >= getattr(self.adapter, "read_ring", 1 << 30):
-                tick.inputs.joint_state.note_ring_full()
+        if self._supplied:
+            self._offer_read(now_ns)
         for ch, sub in self._subs.items():
             inp = tick.inputs.table[ch]
             n = 0
@@ -443,6 +446,23 @@ class Daemon:
                 tick.offer(ch, sample.payload.to_bytes(), now_ns)
             if n >= inp.drain:
                 inp.mailbox.note_ring_full()
+
+    def _offer_read(self, now_ns: int) -> None:
+        """The adapter's read side (:meth:`Adapter.read`): each ``(channel, payload)`` offered as
+        a subscriber's payload; a channel that gave ``read_ring`` messages counts ``ring_full``.
+        Channels the config does not read are left (nobody would subscribe to them)."""
+        tick = self.tick
+        table = tick.inputs.table
+        n: dict[str, int] = {}
+        for ch, payload in self.adapter.read():
+            if ch in self._supplied:
+                tick.offer(ch, payload, now_ns)
+                n[ch] = n.get(ch, 0) + 1
+        ring = self.adapter.read_ring
+        if ring > 0:
+            for ch, count in n.items():
+                if count >= ring:
+                    table[ch].mailbox.note_ring_full()
 
     def _try_enable(self, now_ns: int) -> None:
         wd = self.cfg.watchdog

@@ -23,6 +23,7 @@ from lapctl.controller.types import CycleOutput
 from lapctl.eval import metrics as m
 from lapctl.eval.parallel import run_all
 from lapctl.exceptions import ConfigError
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.messages import CycleStatus, KeypointFrame
 from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
@@ -133,6 +134,11 @@ class BaselineController:
     @property
     def strategy(self) -> str:
         return NO_CONTROLLER
+
+    @property
+    def rcm(self) -> RcmModel | None:
+        """The wrapped controller's RCM model (:attr:`lapctl.spine.ControllerPort.rcm`)."""
+        return self.inner.rcm
 
     def set_strategy(self, name: str) -> None:
         return None

@@ -174,10 +174,7 @@ class Tick:
         self.inputs = Inputs(cfg, controller, record=self._record if recorder else None)
         # The controller's RCM linearization reaches the filter only when it is about the
         # filter's own kinematics (the same arm, hand-eye and shaft).
-        inner: Any = controller
-        for attr in ("inner", "ctrl"):
-            inner = getattr(inner, attr, inner)
-        frc, crc = self.filter.rcm, getattr(inner, "rcm", None)
+        frc, crc = self.filter.rcm, controller.rcm
         self._rcm_lin_ok = (frc is not None and isinstance(crc, RcmModel)
                             and frc.same_geometry(crc))
         self.times = StageTimes()
@@ -296,7 +293,7 @@ class Tick:
         try:
             res = self._run(now_ns, idx, late, stalled)
         except Exception as e:
-            res = self._failed(now_ns, idx, late, stalled, e)
+            res = self.fail(now_ns, e, index=idx, late=late, stalled=stalled)
         # Cleared after the result took them: a request between two ticks (ctl, enable at
         # start) is reported with the next tick's result rather than lost.
         self._tick_transitions = []
@@ -449,9 +446,19 @@ class Tick:
                              "adapted point", why)
             self._wrench_fresh = fresh
 
-    def _failed(self, now_ns: int, idx: int, late: bool, stalled: bool,
-                e: Exception) -> TickResult:
-        """Zero command, count, rate-limited log; nothing here may raise."""
+    def fail(self, now_ns: int, e: Exception, *, index: int | None = None,
+             late: bool = False, stalled: bool = False) -> TickResult:
+        """End the cycle at ``now_ns`` for the exception ``e``: zero velocity through
+        :meth:`zero` (recorded with ``"Type: message"``), counted in ``cycle_errors``, told to
+        the supervisor (:meth:`~lapctl.safety.Supervisor.note_cycle_error`) and logged at most
+        once a second. Never raises.
+
+        :meth:`run` calls it for an exception inside the tick; a runner calls it for one in its
+        own part of the cycle (the daemon's polling and publishing). ``index``: the cycle's
+        number (default: the next tick's). Returns the cycle's result (``error`` set). Called
+        outside :meth:`run`, its transitions are reported again with the next tick's result.
+        """
+        idx = self._index if index is None else index
         err = f"{type(e).__name__}: {e}"
         with contextlib.suppress(Exception):
             self.counters["cycle_errors"] += 1

@@ -14,6 +14,7 @@ from hw_adapters.base import Adapter
 from lapctl.config import STRATEGIES, LapctlConfig
 from lapctl.controller.types import CycleOutput
 from lapctl.exceptions import AdapterError, ConfigError
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.messages import CycleStatus
 
 
@@ -36,6 +37,7 @@ class ScriptedController:
         self.resets = 0
         self.counters = {"frames": 0}
         self.rcm_error_m = float("nan")
+        self.rcm: RcmModel | None = None  # no RCM model: the filter gets no linearization
 
     def set_strategy(self, name: str) -> None:
         if name not in STRATEGIES:

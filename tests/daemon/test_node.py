@@ -609,3 +609,101 @@ def test_failed_start_cleans_up(cfg: LapctlConfig, net: tuple[Any, Any]) -> None
         d.run(1.0)
     assert a.lifecycle.value == "finalized"
     assert d.counters["cycles"] == 0
+
+
+# --------------------------------------------------------------------------- the adapter's read side
+
+
+class ReadingAdapter(RecordingAdapter):
+    """Supplies joint state and instruments itself (a robot driver in the adapter's process):
+    each read hands what was queued, up to ``read_ring`` per channel; ``stray`` is a message on
+    a channel it does not declare."""
+
+    name = "reading"
+    supplies = frozenset({"in/joint_state", "in/instruments"})
+    read_ring = 3
+
+    def __init__(self, cfg: LapctlConfig, session: Any = None) -> None:
+        super().__init__(cfg, session)
+        self.queue: list[tuple[str, bytes]] = []
+
+    def _on_read(self) -> list[tuple[str, bytes]]:
+        out, per = [], dict.fromkeys(self.supplies, 0)
+        for ch, p in self.queue:
+            if ch not in per or per[ch] < self.read_ring:
+                out.append((ch, p))
+                per[ch] = per.get(ch, 0) + 1
+        self.queue = []
+        return out
+
+
+def test_an_adapter_that_reads_its_inputs_is_not_subscribed_for_them(
+        cfg: LapctlConfig, net: tuple[Any, Any]) -> None:
+    robot = cfg.robot.model_copy(update={"name": f"node{next(_names)}", "rcm": "none",
+                                         "trocar": None})
+    c2 = cfg.model_copy(update={"robot": robot})
+    a = ReadingAdapter(c2)
+    ctrl = ScriptedController(c2)
+    d = Daemon(c2, session=net[0], adapter=a, controller=ctrl)
+    d.start()
+    try:
+        assert "in/joint_state" not in d._subs and "in/instruments" not in d._subs
+        assert "in/keypoints" in d._subs
+        now = time.time_ns()
+        q = np.asarray(c2.robot.q_home_rad, dtype=float)
+        a.queue = [("in/joint_state", encode_joint_state(q, 0 * q, seq=i, stamp_ns=now))
+                   for i in range(5)]
+        a.queue += [("in/instruments", encode_instruments({"tool1": (0.1, 0.0, 0.3)}, seq=1,
+                                                          stamp_ns=now)),
+                    ("in/deadman", encode_deadman(True, seq=1, stamp_ns=now))]
+        d._poll_inputs(now)
+        js = d.mb_joint_state.snapshot()
+        # Three joint states read (the adapter's ring), the channel counted full; the tips
+        # reached the controller; the stray deadman was dropped and said.
+        assert js["received"] == 3 and js["ring_full"] == 1
+        assert ctrl.tips == [{"tool1": (0.1, 0.0, 0.3)}]
+        assert d.mb_instruments.snapshot()["ring_full"] == 0
+        assert d.mb_deadman.counters["received"] == 0
+        assert a.counters["read_errors"] == 1 and "in/deadman" in a.message
+    finally:
+        d.shutdown()
+
+
+def test_an_adapter_that_supplies_an_unknown_channel_is_refused(cfg: LapctlConfig,
+                                                                net: tuple[Any, Any]) -> None:
+    from lapctl.exceptions import AdapterError
+
+    class Odd(RecordingAdapter):
+        supplies = frozenset({"in/joint_state", "in/lidar"})
+
+    with pytest.raises(AdapterError, match="in/lidar"):
+        Daemon(cfg, session=net[0], adapter=Odd(cfg), controller=ScriptedController(cfg))
+
+
+def test_an_exception_in_polling_ends_the_cycle_through_the_ticks_fail(
+        rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Outside the tick (polling): zero to the adapter and on out/joint_velocity, counted, the
+    supervisor told; the same path as an exception inside the tick (Tick.fail)."""
+    rig.enable_and_move(QD)
+    cmds_before = rig.cmd_sub.try_recv()
+    while cmds_before is not None:
+        cmds_before = rig.cmd_sub.try_recv()
+
+    def broken(_now: int) -> None:
+        raise RuntimeError("ctl queue gone")
+
+    monkeypatch.setattr(rig.d, "_poll_ctl", broken)
+    errors = rig.d.counters["cycle_errors"]
+    out = rig.cycle()
+    np.testing.assert_array_equal(out, 0.0)
+    assert rig.d.counters["cycle_errors"] == errors + 1
+    assert rig.d.last_error == "RuntimeError: ctl queue gone"
+    assert rig.d.supervisor.reason.value == "cycle_error"
+    limits = WireLimits.from_config(rig.cfg)
+
+    def zero_published() -> bool:
+        s = rig.cmd_sub.try_recv()
+        return s is not None and not decode_joint_velocity(
+            s.payload.to_bytes(), limits).body.qd_rad_s.any()
+
+    assert wait_until(zero_published, EVENTUALLY_S)

@@ -152,10 +152,11 @@ def test_sim_adapter_lifecycle(cfg: LapctlConfig, net: tuple[Any, Any, int]) -> 
         assert wait_until(lambda: js_sub.try_recv() is not None, 3.0)
         assert a.health() == (True, "")
         # The adapter reads the arm's state itself: the newest message, once.
-        assert a.reads_joint_state
-        got: list[bytes] = []
+        assert a.supplies == {"in/joint_state"} and a.read_ring == 0
+        got: list[tuple[str, bytes]] = []
         assert wait_until(lambda: bool(got.extend(a.read())) or bool(got), 3.0)
-        env = decode_joint_state(got[-1], WireLimits.from_config(cfg))
+        assert len(got) == 1 and got[0][0] == "in/joint_state"
+        env = decode_joint_state(got[-1][1], WireLimits.from_config(cfg))
         assert a.runner is not None and env.body.q_rad.shape == (cfg.robot.n_joints,)
         assert np.all(np.isfinite(env.body.q_rad))
         k_before = a.runner.latest_js[0]

@@ -322,12 +322,13 @@ def test_enable_and_commands_move_the_arm(router: tuple[zenoh.Session, str], cfg
     # message is put on in/joint_state for observers (from read(), not from a callback).
     limits = WireLimits.from_config(c)
     read = a.read()
-    assert len(read) == 1
-    env = decode_joint_state(read[0], limits)
+    assert len(read) == 1 and read[0][0] == "in/joint_state"
+    env = decode_joint_state(read[0][1], limits)
     # The newest state, once: a second read has nothing unless a newer state came meanwhile
     # (the bridge keeps sending at 100 Hz; on a busy machine 10 ms can pass between the calls).
     again = a.read()
-    assert again == [] or (len(again) == 1 and decode_joint_state(again[0], limits).seq > env.seq)
+    assert again == [] or (len(again) == 1
+                           and decode_joint_state(again[0][1], limits).seq > env.seq)
     got: list[bytes] = []
 
     def observed() -> bool:
@@ -336,7 +337,7 @@ def test_enable_and_commands_move_the_arm(router: tuple[zenoh.Session, str], cfg
             got.append(bytes(sample.payload.to_bytes()))
         return bool(got)
 
-    assert wait_for(observed, 2.0) and got[-1] in (read[0], *again)
+    assert wait_for(observed, 2.0) and got[-1] in (read[0][1], *(p for _, p in again))
     expect = np.radians(truth.q_arm)
     expect[1] = -expect[1] + 0.1
     np.testing.assert_allclose(env.body.q_rad, expect, atol=2e-3)

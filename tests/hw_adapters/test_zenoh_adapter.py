@@ -89,14 +89,15 @@ def test_the_adapter_reads_the_robots_joint_state(pair: tuple[Any, Any, LapctlCo
     a = ZenohAdapter(cfg, r)
     assert a.read() == []                       # not configured: nothing, no exception
     a.configure()
-    assert a.reads_joint_state
+    assert a.supplies == {"in/joint_state"} and a.read_ring == 64
     q = np.asarray(cfg.robot.q_home_rad, dtype=float) + 0.01
-    got: list[bytes] = []
+    got: list[tuple[str, bytes]] = []
     seq = iter(range(1000))
     assert wait_until(lambda: ((pub.put(encode_joint_state(q, 0 * q, seq=next(seq),
                                                           stamp_ns=time.time_ns()))
                                or True) and bool(got.extend(a.read()))) or bool(got), 3.0)
-    env = decode_joint_state(got[-1], WireLimits.from_config(cfg))
+    assert {ch for ch, _ in got} == {"in/joint_state"}
+    env = decode_joint_state(got[-1][1], WireLimits.from_config(cfg))
     np.testing.assert_allclose(env.body.q_rad, q)
     time.sleep(0.05)
     a.read()

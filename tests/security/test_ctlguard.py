@@ -204,7 +204,7 @@ def test_gate_refuses_unidentified_and_replayed_but_never_an_estop() -> None:
 
 
 def test_estop_input_acts_on_every_message() -> None:
-    from lapctl.safety.estop_input import EstopInput
+    from lapctl.daemon.estop import EstopInput
     from lapctl.wire import encode_estop
 
     got: list[str] = []

@@ -1,7 +1,9 @@
-"""The ``estop`` key, read first in every tick (issue 11).
+"""The daemon's subscriber of the ``estop`` key, read first in every tick (issue 11).
 
-The estop has its own key apart from the ``ctl`` queryable, so a flood of ``ctl`` queries can
-neither delay nor drop it. Every message on the key stops: one that does not decode too
+Transport glue (the subscriber, the size check, the decoder): what it acts on is the tick's
+``estop`` request (:meth:`lapctl.spine.Tick.request`), recorded like any request, so a replay
+reproduces it without this module. The estop has its own key apart from the ``ctl`` queryable,
+so a flood of ``ctl`` queries can neither delay nor drop it. Every message on the key stops: one that does not decode too
 (fail-safe; with access control only operator consoles and the controller may publish there).
 Stamps are not judged (an old or repeated estop still stops); they give the latency figures.
 """
