@@ -30,6 +30,7 @@ from lapctl.config.models import LapctlConfig
 from lapctl.controller.controller import Controller
 from lapctl.spine import Tick
 from lapctl.spine.clock import FixedRateClock
+from lapctl.spine.driver import InProcessLoop
 from lapctl.wire.decode import parse_joint_velocity, unpack
 from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
 from lapctl.wire.keys import keys, root_for
@@ -134,18 +135,48 @@ class BenchNode:
         self.arm = SceneArm(cfg.robot.n_joints, None if self.pub is None else self.pub.put,
                             clock=time.time_ns)
         self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=time.time_ns)
+        # A latched fault is reset and autonomy enabled again, as SceneLoop does: counted.
+        self.driver = InProcessLoop(self.tick, self, recover=True)
         self.records: list[TickRecord] = []
         self.late_ns: list[int] = []
         self.period_error_ns: list[int] = []
         self.slack_ns: list[int] = []
         self.work_ns: list[int] = []
         self.active = 0
-        self.ticks = 0
-        self.recoveries = 0
         self._seq_js = 0
         self._seq_kp = 0
         self._qd = np.zeros(cfg.robot.n_joints)
+        self._samples: list[Any] = []  # this tick's keypoint payloads from Zenoh
         self._stop = threading.Event()
+
+    @property
+    def ticks(self) -> int:
+        """Ticks run so far."""
+        return self.driver.k
+
+    @property
+    def recoveries(self) -> int:
+        """Latched faults reset so far."""
+        return self.driver.recoveries
+
+    def messages(self, now_ns: int) -> list[tuple[str, bytes]]:
+        """The node's plant (:class:`lapctl.spine.driver.Plant`): its joint state, then the
+        keypoints received over Zenoh this tick or the source's frames due."""
+        out = [("in/joint_state", encode_joint_state(self.q, self._qd, seq=self._seq_js,
+                                                     stamp_ns=now_ns))]
+        self._seq_js += 1
+        out.extend(("in/keypoints", raw) for raw in self._samples)
+        if self.source is not None:
+            for fr in self.source(now_ns):
+                out.append(("in/keypoints", encode_keypoints(fr, seq=self._seq_kp,
+                                                             stamp_ns=now_ns)))
+                self._seq_kp += 1
+        return out
+
+    def move(self, qd_rad_s: Any) -> None:
+        """The kinematic plant: ``q += qd dt`` over one period."""
+        self._qd = qd_rad_s
+        self.q = self.q + qd_rad_s * self.period_s
 
     def stop(self) -> None:
         """End :meth:`run` after the current tick."""
@@ -153,34 +184,15 @@ class BenchNode:
 
     def _tick(self, start_wall_ns: int, samples: list[Any]) -> None:
         t0 = time.perf_counter_ns()
-        now = time.time_ns()
-        t = self.tick
-        t.offer("in/joint_state", encode_joint_state(self.q, self._qd, seq=self._seq_js,
-                                                     stamp_ns=now), now)
-        self._seq_js += 1
-        consumed: list[int] = []
-        for raw in samples:
-            env = t.offer("in/keypoints", raw, now)
-            if env is not None:
-                consumed.append(env.seq)
-        if self.source is not None:
-            for fr in self.source(now):
-                t.offer("in/keypoints", encode_keypoints(fr, seq=self._seq_kp, stamp_ns=now), now)
-                self._seq_kp += 1
-        if self.ticks == 0:
-            t.request("enable", None, now)
-        elif t.supervisor.latched:  # as SceneLoop: reset and go on measuring, counted
-            t.request("reset", None, now)
-            t.request("enable", None, now)
-            self.recoveries += 1
+        self._samples = samples
         seq = self.arm.seq
-        res = t.run(now, index=self.ticks)
-        self._qd = self.arm.command_at(res.send_ns)
-        self.q = self.q + self._qd * self.period_s
+        step = self.driver.step(time.time_ns())
+        res = step.result
         self.active += int(res.output is not None and res.output.active and res.allowed)
-        self.ticks += 1
-        for s in consumed:
-            self.records.append(TickRecord(s, start_wall_ns, seq))
+        if samples:  # the keypoints from Zenoh that the tick accepted (e2e latency)
+            for ch, env in step.offered:
+                if ch == "in/keypoints" and env is not None:
+                    self.records.append(TickRecord(env.seq, start_wall_ns, seq))
         self.work_ns.append(time.perf_counter_ns() - t0)
 
     def run(self, duration_s: float) -> None:

@@ -20,6 +20,7 @@ from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
 from lapctl.messages import Keypoint, KeypointFrame
 from lapctl.spine import ControllerPort, InProcessArm, Tick, TickResult
+from lapctl.spine.driver import InProcessLoop, SimClock
 from lapctl.wire.encode import encode_joint_state, encode_joint_velocity, encode_keypoints
 
 Array = NDArray[np.float64]
@@ -104,10 +105,37 @@ class SceneArm(InProcessArm):
         self.seq += 1
 
 
+class ScenePlant:
+    """The scene as the in-process driver's plant (:class:`lapctl.spine.driver.Plant`): its
+    messages are the arm's joint state (the velocity it ran last as ``qd``) and the frames due,
+    stamped at ``now_ns``; :meth:`move` moves the arm one period of ``dt_s``."""
+
+    def __init__(self, scene: CircleScene, dt_s: float) -> None:
+        self.scene = scene
+        self.dt_s = dt_s
+        self._qd = np.zeros(scene.q.size)
+        self._seq_js = 0
+        self._seq_kp = 0
+
+    def messages(self, now_ns: int) -> list[tuple[str, bytes]]:
+        out = [("in/joint_state", encode_joint_state(self.scene.q, self._qd, seq=self._seq_js,
+                                                     stamp_ns=now_ns))]
+        self._seq_js += 1
+        for fr in self.scene.frames_due(now_ns):
+            out.append(("in/keypoints", encode_keypoints(fr, seq=self._seq_kp, stamp_ns=now_ns)))
+            self._seq_kp += 1
+        return out
+
+    def move(self, qd_rad_s: Array) -> None:
+        self._qd = qd_rad_s
+        self.scene.apply(qd_rad_s, self.dt_s)
+
+
 class SceneLoop:
     """The shared tick (:class:`lapctl.spine.Tick`) closed over a :class:`CircleScene`, in sim
-    time: each :meth:`step` offers the joint state and the due frames as wire messages, runs the
-    tick (autonomy enabled at the first step) and moves the arm one period with what it runs.
+    time, by the in-process driver (:class:`lapctl.spine.driver.InProcessLoop`): each
+    :meth:`step` offers the joint state and the due frames as wire messages, runs the tick
+    (autonomy enabled at the first step) and moves the arm one period with what it runs.
 
     A latched fault (e.g. solves over the wall-clock budget on a loaded machine, ten in a row)
     is reset and autonomy enabled again at the next step, as an operator would, so a benchmark
@@ -118,34 +146,27 @@ class SceneLoop:
         self.cfg = cfg
         self.scene = scene
         self.dt_ns = round(1e9 / cfg.loop.rate_hz)
-        self.now_ns = 0
-        self.arm = SceneArm(cfg.robot.n_joints, publish, clock=lambda: self.now_ns)
-        self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=lambda: self.now_ns)
-        self.k = 0
-        self._seq_js = 0
-        self._seq_kp = 0
-        self._qd = np.zeros(cfg.robot.n_joints)
-        self.recoveries = 0
+        self.clock = SimClock()
+        self.arm = SceneArm(cfg.robot.n_joints, publish, clock=self.clock)
+        self.tick = Tick(cfg, controller=controller, adapter=self.arm, clock=self.clock)
+        self.driver = InProcessLoop(self.tick, ScenePlant(scene, self.dt_ns * 1e-9),
+                                    recover=True)
+
+    @property
+    def k(self) -> int:
+        """Steps so far."""
+        return self.driver.k
+
+    @property
+    def now_ns(self) -> int:
+        """The sim time of the last step [ns]."""
+        return self.clock.now_ns
+
+    @property
+    def recoveries(self) -> int:
+        """Latched faults reset so far."""
+        return self.driver.recoveries
 
     def step(self) -> TickResult:
         """One tick at sim time ``k / rate_hz``, then the arm moves for one period."""
-        now = self.k * self.dt_ns
-        self.now_ns = now
-        t = self.tick
-        t.offer("in/joint_state", encode_joint_state(self.scene.q, self._qd, seq=self._seq_js,
-                                                     stamp_ns=now), now)
-        self._seq_js += 1
-        for fr in self.scene.frames_due(now):
-            t.offer("in/keypoints", encode_keypoints(fr, seq=self._seq_kp, stamp_ns=now), now)
-            self._seq_kp += 1
-        if self.k == 0:
-            t.request("enable", None, now)
-        elif t.supervisor.latched:
-            t.request("reset", None, now)
-            t.request("enable", None, now)
-            self.recoveries += 1
-        res = t.run(now, index=self.k)
-        self._qd = self.arm.command_at(now)
-        self.scene.apply(self._qd, self.dt_ns * 1e-9)
-        self.k += 1
-        return res
+        return self.driver.step(self.driver.k * self.dt_ns).result

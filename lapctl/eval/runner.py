@@ -29,6 +29,7 @@ from lapctl.safety import SupervisorState
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
 from lapctl.spine import InProcessArm, Tick, TickResult
+from lapctl.spine.driver import InProcessLoop, SimClock
 from lapctl.wire.encode import (
     encode_instruments,
     encode_joint_state,
@@ -193,14 +194,23 @@ class LockstepRobot(InProcessArm):
         return super().command_at(t_ns)
 
 
-class LockstepInputs:
-    """The plant's observation as the wire messages a robot driver and vision node send
-    (``in/joint_state`` every cycle, ``in/keypoints`` per delivered frame, ``in/target`` on
-    change, ``in/wrench`` every cycle when the plant has a body wall; ``in/instruments`` from the instrument arms' kinematics when the scenario has them,
-    :meth:`instruments`), offered to the tick as the daemon's subscribers do."""
+class LockstepPlant:
+    """The simulated plant as the in-process driver's :class:`lapctl.spine.driver.Plant`, one
+    plant step per loop period ``dt_s``.
 
-    def __init__(self, tick: Tick) -> None:
-        self.tick = tick
+    Its messages are the wire messages a robot driver and vision node send: ``in/joint_state``
+    every cycle, ``in/keypoints`` per delivered frame, ``in/target`` on change, ``in/wrench``
+    every cycle when the plant has a body wall, and ``in/instruments`` from the instrument
+    arms' kinematics every ``kin_every`` cycles when the scenario has them (0: never). The
+    observation of the current cycle is kept in :attr:`obs` (the trace's ground truth).
+    """
+
+    def __init__(self, plant: SimPlant, dt_s: float, kin_every: int = 0) -> None:
+        self.plant = plant
+        self.dt_s = dt_s
+        self.kin_every = kin_every
+        self.k = 0  # cycles observed so far
+        self.obs: Any = None
         self._seq = {ch: 0 for ch in ("js", "kp", "inst", "tgt", "ft")}
         self._last_target: tuple[str, str] | None = None
 
@@ -208,27 +218,32 @@ class LockstepInputs:
         self._seq[ch] += 1
         return self._seq[ch]
 
-    def feed(self, obs: Any, now_ns: int) -> None:
-        """Offer one observation at sim time ``now_ns``."""
-        t = self.tick
-        t.offer("in/joint_state", encode_joint_state(obs.q_rad, obs.qd_rad_s,
-                                                     seq=self._next("js"), stamp_ns=now_ns), now_ns)
+    def messages(self, now_ns: int) -> list[tuple[str, bytes]]:
+        """Observe the plant and give its messages at sim time ``now_ns``."""
+        obs = self.obs = self.plant.observe()
+        out = [("in/joint_state", encode_joint_state(obs.q_rad, obs.qd_rad_s,
+                                                     seq=self._next("js"), stamp_ns=now_ns))]
         if obs.keypoints is not None:
-            t.offer("in/keypoints", encode_keypoints(obs.keypoints, seq=self._next("kp"),
-                                                     stamp_ns=now_ns), now_ns)
+            out.append(("in/keypoints", encode_keypoints(obs.keypoints, seq=self._next("kp"),
+                                                         stamp_ns=now_ns)))
         tgt = obs.target
         if tgt is not None and (tgt.id, tgt.phase) != self._last_target:
-            t.offer("in/target", encode_target(tgt, seq=self._next("tgt"), stamp_ns=now_ns),
-                    now_ns)
+            out.append(("in/target", encode_target(tgt, seq=self._next("tgt"), stamp_ns=now_ns)))
             self._last_target = (tgt.id, tgt.phase)
         if obs.wall_force_in_flange_n is not None:  # the flange F/T sensor (in/wrench)
-            t.offer("in/wrench", encode_wrench(obs.wall_force_in_flange_n, seq=self._next("ft"),
-                                               stamp_ns=now_ns), now_ns)
+            out.append(("in/wrench", encode_wrench(obs.wall_force_in_flange_n,
+                                                   seq=self._next("ft"), stamp_ns=now_ns)))
+        if self.kin_every and self.k % self.kin_every == 0:
+            # The instrument arms' tip positions in base [m].
+            tips = self.plant.kinematic_tips(obs.t_s)
+            out.append(("in/instruments", encode_instruments(tips, seq=self._next("inst"),
+                                                             stamp_ns=now_ns)))
+        self.k += 1
+        return out
 
-    def instruments(self, tips: dict[str, tuple[float, float, float]], now_ns: int) -> None:
-        """Offer the instrument arms' tip positions in ``base`` [m] at ``now_ns``."""
-        self.tick.offer("in/instruments", encode_instruments(
-            tips, seq=self._next("inst"), stamp_ns=now_ns), now_ns)
+    def move(self, qd_rad_s: Array) -> None:
+        """One plant step of ``dt_s`` with what the arm runs."""
+        self.plant.step(qd_rad_s, self.dt_s)
 
 
 def run_closed_loop(
@@ -243,8 +258,9 @@ def run_closed_loop(
     through the deployed loop: :class:`lapctl.spine.Tick` (supervisor, safety filter, command
     validity) with the plant behind :class:`LockstepRobot`.
 
-    Each cycle at sim time ``k / rate_hz``: the plant's observation goes in as wire messages
-    (:class:`LockstepInputs`), the tick runs (autonomy enabled at the first cycle, as
+    Each cycle at sim time ``k / rate_hz`` is one step of the in-process driver
+    (:class:`lapctl.spine.driver.InProcessLoop`): the plant's observation goes in as wire
+    messages (:class:`LockstepPlant`), the tick runs (autonomy enabled at the first cycle, as
     ``lapctl run`` on the sim does), and the plant advances one loop period with what the arm
     runs (the command while valid, else zero). The controller runs under
     :func:`lockstep_config` (no wall-clock budget), so a run is a function of the seed.
@@ -269,10 +285,12 @@ def run_closed_loop(
     )
     ctrl: Any = BaselineController(inner) if baseline else inner
     robot = LockstepRobot(plant.n)
-    clock_ns = [0]
-    tick = Tick(ccfg, controller=ctrl, adapter=robot, clock=lambda: clock_ns[0])
-    feed = LockstepInputs(tick)
+    tick = Tick(ccfg, controller=ctrl, adapter=robot, clock=SimClock())
     dt = 1.0 / cfg.loop.rate_hz
+    kin = scenario.kinematics
+    lockstep = LockstepPlant(
+        plant, dt, max(1, round(cfg.loop.rate_hz / kin.rate_hz)) if kin.enabled else 0)
+    loop = InProcessLoop(tick, lockstep)
     K = int(np.ceil(plant.duration_s / dt - 1e-9))
     n = plant.n
     nan2 = np.full((K, 2), np.nan)
@@ -305,20 +323,11 @@ def run_closed_loop(
     )
     with_gp = ctrl.preset.gp and oracle is None and not baseline
     last_kp = None
-    kin = scenario.kinematics
-    kin_every = max(1, round(cfg.loop.rate_hz / kin.rate_hz)) if kin.enabled else 0
     for k in range(K):
-        obs = plant.observe()
         now_ns = round(k * dt * 1e9)
-        clock_ns[0] = now_ns
-        feed.feed(obs, now_ns)
-        if kin_every and k % kin_every == 0:
-            feed.instruments(plant.kinematic_tips(obs.t_s), now_ns)
-        if k == 0:
-            tick.request("enable", None, now_ns)
-        res = tick.run(now_ns, index=k)
+        step = loop.step(now_ns)  # observe, offer, (enable), tick, command, plant step
+        obs, res, qd = lockstep.obs, step.result, step.qd_rad_s
         out = res.output
-        qd = robot.command_at(now_ns)
         if obs.true_s_px is not None:
             tr.s_true_px[k] = obs.true_s_px
         for tool, s in obs.true_tips_px.items():
@@ -348,8 +357,7 @@ def run_closed_loop(
         tr.target.append(obs.target.id if obs.target is not None else "")
         if with_gp and (g := ctrl.gp_at(qd)) is not None:
             tr.gp_mean[k], tr.gp_var[k] = g
-        plant.step(qd, dt)
-        tr.true_residual[k] = plant.last_true_residual
+        tr.true_residual[k] = plant.last_true_residual  # of the plant step just made
     tr.counters = dict(ctrl.counters)
     sv = tick.supervisor
     for name in ("holds", "faults", "estops", "transitions"):
@@ -539,7 +547,7 @@ __all__ = [
     "BaselineController",
     "EvalResult",
     "Job",
-    "LockstepInputs",
+    "LockstepPlant",
     "LockstepRobot",
     "Trace",
     "evaluate",

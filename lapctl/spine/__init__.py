@@ -4,6 +4,8 @@
 - :mod:`~lapctl.spine.inputs`: the input mailboxes and what each message does
 - :mod:`~lapctl.spine.ports`: the controller, adapter, recorder and clock it needs, and
   :class:`~lapctl.spine.ports.InProcessArm` (the robot of the in-process runners)
+- :mod:`~lapctl.spine.driver`: :class:`~lapctl.spine.driver.InProcessLoop`, the tick closed over
+  an in-process plant (eval, bench, tests)
 - :mod:`~lapctl.spine.fov`: "inside the FoV" and the FoV tally (a leaf: numpy only)
 - :mod:`~lapctl.spine.report`: status and summary
 - :mod:`~lapctl.spine.mailbox`, :mod:`~lapctl.spine.clock`, :mod:`~lapctl.spine.timings`,
@@ -21,14 +23,25 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from lapctl.spine.clock import FixedRateClock
+    from lapctl.spine.driver import InProcessLoop, Plant, SimClock
     from lapctl.spine.fov import FovJudgement, FovTally, fov_margin_px, inside_fov
     from lapctl.spine.inputs import CHANNELS, INPUT_RING, Inputs
     from lapctl.spine.mailbox import Mailbox
-    from lapctl.spine.ports import AdapterPort, Clock, ControllerPort, InProcessArm, RecorderPort
+    from lapctl.spine.ports import (
+        AdapterPort,
+        Clock,
+        ControllerPort,
+        InProcessArm,
+        Reading,
+        RecorderPort,
+    )
     from lapctl.spine.tick import Command, Tick, TickResult
 
 _LAZY = {
     "FixedRateClock": "lapctl.spine.clock",
+    "InProcessLoop": "lapctl.spine.driver",
+    "Plant": "lapctl.spine.driver",
+    "SimClock": "lapctl.spine.driver",
     "CHANNELS": "lapctl.spine.inputs",
     "INPUT_RING": "lapctl.spine.inputs",
     "Inputs": "lapctl.spine.inputs",
@@ -37,6 +50,7 @@ _LAZY = {
     "Clock": "lapctl.spine.ports",
     "ControllerPort": "lapctl.spine.ports",
     "InProcessArm": "lapctl.spine.ports",
+    "Reading": "lapctl.spine.ports",
     "RecorderPort": "lapctl.spine.ports",
     "FovJudgement": "lapctl.spine.fov",
     "FovTally": "lapctl.spine.fov",
@@ -68,9 +82,13 @@ __all__ = [
     "FovJudgement",
     "FovTally",
     "InProcessArm",
+    "InProcessLoop",
     "Inputs",
     "Mailbox",
+    "Plant",
+    "Reading",
     "RecorderPort",
+    "SimClock",
     "Tick",
     "TickResult",
     "fov_margin_px",

@@ -2,7 +2,8 @@
 
 The robot double models what a robot side does with a command (docs/method.md section 7): it runs it
 from its arrival (the ``write`` call, on the real clock) until its ``valid_until_ns``, then
-halts. Each test checks what the robot would run, not only what the tick returns.
+halts. Each test checks what the robot would run, not only what the tick returns. The loops are
+the in-process driver's (:class:`lapctl.spine.driver.InProcessLoop`) over an arm held still.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from lapctl.config import LapctlConfig
 from lapctl.controller import Controller
 from lapctl.messages import CycleStatus, Keypoint, KeypointFrame
 from lapctl.safety import SupervisorState
-from lapctl.spine import Tick
-from lapctl.wire.encode import encode_joint_state, encode_keypoints
+from lapctl.spine import InProcessArm, Tick
+from lapctl.spine.driver import InProcessLoop, SimClock
+from lapctl.wire.encode import encode_joint_state, encode_keypoints, encode_wrench
 from tests.daemon.doubles import ScriptedController
 
 S = SupervisorState
@@ -34,45 +36,20 @@ def free(cfg: LapctlConfig) -> LapctlConfig:
         update={"rcm": "none", "trocar": None})})
 
 
-class Robot:
-    """What a robot runs: the newest command from its arrival until its validity ends."""
+class Robot(InProcessArm):
+    """What a robot runs: the newest command from its arrival (the real clock) until its
+    validity ends (:meth:`InProcessArm.command_at`); every write logged."""
 
     name = "robot"
-    lifecycle = "active"
 
     def __init__(self, n: int) -> None:
-        self.n = n
-        self.cmd = np.zeros(n)
-        self.valid_until_ns = -1
+        super().__init__(n)
         self.log: list[tuple[int, np.ndarray, np.ndarray]] = []  # (arrival, running, new)
-
-    @property
-    def active(self) -> bool:
-        return True
-
-    def running(self, t_ns: int) -> np.ndarray:
-        return self.cmd if t_ns <= self.valid_until_ns else np.zeros(self.n)
 
     def write(self, qd: np.ndarray, valid_until_ns: int) -> None:
         t = time.time_ns()
-        self.log.append((t, self.running(t).copy(), np.array(qd)))
-        self.cmd = np.array(qd)
-        self.valid_until_ns = valid_until_ns
-
-    def stop(self) -> None:
-        self.cmd = np.zeros(self.n)
-
-    def estop(self) -> None:
-        self.stop()
-
-    def activate(self) -> None:
-        return None
-
-    def deactivate(self) -> None:
-        return None
-
-    def health(self) -> tuple[bool, str]:
-        return True, ""
+        self.log.append((t, self.command_at(t).copy(), np.array(qd)))
+        super().write(qd, valid_until_ns)
 
     def violations(self, dqd_max: np.ndarray) -> list[tuple[int, float]]:
         """Commands (not stops) that change what the robot runs by more than ``dqd_max``:
@@ -103,11 +80,41 @@ class SlowController(ScriptedController):
         return super().step(q, now_ns, qd_meas)
 
 
-def feed(tick: Tick, q: np.ndarray, k: int, now: int) -> None:
-    tick.offer("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=k, stamp_ns=now),
-               now)
-    fr = KeypointFrame(now - 5 * MS, (Keypoint("tool1", 900.0, 512.0, 0.08, 1.0),))
-    tick.offer("in/keypoints", encode_keypoints(fr, seq=k, stamp_ns=now), now)
+class Still:
+    """The in-process driver's plant: an arm held at ``q`` (the tests watch the commands, not
+    the motion) sending its joint state each tick, a frame of the tip (captured 5 ms before)
+    while ``keypoints(k)``, and a wall force of 0.25 N along the flange's x while ``wrench(k)``."""
+
+    def __init__(self, q: np.ndarray, keypoints: Any = lambda k: True,
+                 wrench: Any = lambda k: False) -> None:
+        self.q = q
+        self.keypoints = keypoints
+        self.wrench = wrench
+        self.k = 0
+
+    def messages(self, now: int) -> list[tuple[str, bytes]]:
+        k, q = self.k, self.q
+        self.k += 1
+        out = [("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=k, stamp_ns=now))]
+        if self.keypoints(k):
+            fr = KeypointFrame(now - 5 * MS, (Keypoint("tool1", 900.0, 512.0, 0.08, 1.0),))
+            out.append(("in/keypoints", encode_keypoints(fr, seq=k, stamp_ns=now)))
+        if self.wrench(k):
+            out.append(("in/wrench", encode_wrench([0.25, 0.0, 0.0], seq=k, stamp_ns=now)))
+        return out
+
+    def move(self, qd: np.ndarray) -> None:
+        return None
+
+
+def drive(cfg: LapctlConfig, ctrl: Any, clock: Any = time.time_ns,
+          plant: Still | None = None) -> tuple[InProcessLoop, Robot]:
+    """The tick of ``cfg`` over ``ctrl`` and a :class:`Robot`, driven over ``plant`` (default:
+    the home pose, a frame every tick); autonomy enabled at the first step."""
+    robot = Robot(cfg.robot.n_joints)
+    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=clock)
+    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    return InProcessLoop(tick, plant or Still(q)), robot
 
 
 def run_delayed(cfg: LapctlConfig, delays_s: list[float], n: int,
@@ -118,20 +125,10 @@ def run_delayed(cfg: LapctlConfig, delays_s: list[float], n: int,
     cfg = cfg.model_copy(update={"watchdog": wd})
     ctrl = SlowController(cfg, delays_s)
     ctrl.qd = 0.9 * np.asarray(cfg.robot.qd_max_rad_s)  # far beyond one step: always ramping
-    robot = Robot(cfg.robot.n_joints)
-    start = [0]
-    clock = (lambda: start[0]) if clock_at_tick_start else time.time_ns
-    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=clock)
-    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
-    results = []
-    for k in range(n):
-        now = time.time_ns()
-        start[0] = now
-        feed(tick, q, k, now)
-        if k == 0:
-            tick.request("enable", None, now)
-        results.append(tick.run(now, index=k))
-    return robot, tick, results
+    # The tick-start clock: the command stamped with the step's time (the old time base).
+    loop, robot = drive(cfg, ctrl, SimClock() if clock_at_tick_start else time.time_ns)
+    results = [loop.step(time.time_ns()).result for _ in range(n)]
+    return robot, loop.tick, results
 
 
 def dqd(cfg: LapctlConfig) -> np.ndarray:
@@ -167,16 +164,9 @@ def test_inputs_stale_at_the_commands_instant_give_no_motion(free: LapctlConfig)
     goes after a 45 ms stage: zero velocity, counted."""
     ctrl = SlowController(free, [0.0, 0.045])
     ctrl.qd = np.full(free.robot.n_joints, 0.01)
-    robot = Robot(free.robot.n_joints)
-    tick = Tick(free, controller=ctrl, adapter=robot)
-    q = np.asarray(free.robot.q_home_rad, dtype=float)
-    res = []
-    for k in range(12):
-        now = time.time_ns()
-        feed(tick, q, k, now)
-        if k == 0:
-            tick.request("enable", None, now)
-        res.append(tick.run(now, index=k))
+    loop, _ = drive(free, ctrl)
+    tick = loop.tick
+    res = [loop.step(time.time_ns()).result for _ in range(12)]
     slow = [r for r in res[4:] if r.send_ns - r.now_ns > 30 * MS]
     assert slow and all(not r.command.any() for r in slow)
     assert any(r.command.any() for r in res[4:] if r not in slow)
@@ -194,23 +184,12 @@ def test_every_command_is_stamped_when_it_is_sent(free: LapctlConfig) -> None:
 
 def run_scripted(cfg: LapctlConfig, ctrl: Any, ticks: int, t0: int = 10**18,
                  keypoints: bool = True) -> tuple[list[Any], Tick, Robot]:
-    robot = Robot(cfg.robot.n_joints)
-    now_box = [t0]
-    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=lambda: now_box[0])
+    """``ticks`` ticks 10 ms apart in simulated time from ``t0``; without ``keypoints`` the
+    frames stop after tick 4."""
     q = np.asarray(cfg.robot.q_home_rad, dtype=float)
-    res = []
-    for k in range(ticks):
-        now = t0 + k * 10 * MS
-        now_box[0] = now
-        if keypoints or k < 5:
-            feed(tick, q, k, now)
-        else:
-            tick.offer("in/joint_state", encode_joint_state(q, np.zeros(q.size), seq=k,
-                                                            stamp_ns=now), now)
-        if k == 0:
-            tick.request("enable", None, now)
-        res.append(tick.run(now, index=k))
-    return res, tick, robot
+    loop, robot = drive(cfg, ctrl, SimClock(), Still(q, lambda k: keypoints or k < 5))
+    res = [loop.step(t0 + k * 10 * MS).result for k in range(ticks)]
+    return res, loop.tick, robot
 
 
 def test_supervisor_rules_run_without_a_router(free: LapctlConfig) -> None:
@@ -291,17 +270,11 @@ def run_uneven(cfg: LapctlConfig, gaps_s: list[float], align: str) -> list[Any]:
     cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"tick_align": align})})
     ctrl = ScriptedController(cfg)
     ctrl.qd = 0.9 * np.asarray(cfg.robot.qd_max_rad_s)  # always ramping
-    robot = Robot(cfg.robot.n_joints)
-    tick = Tick(cfg, controller=ctrl, adapter=robot, clock=time.time_ns)
-    q = np.asarray(cfg.robot.q_home_rad, dtype=float)
+    loop, _ = drive(cfg, ctrl)
     results = []
-    for k, g in enumerate(gaps_s):
-        time.sleep(g)
-        now = time.time_ns()
-        feed(tick, q, k, now)
-        if k == 0:
-            tick.request("enable", None, now)
-        results.append(tick.run(now, index=k))
+    for g in gaps_s:
+        time.sleep(g)  # the gap between two ticks is what is tested, not a synchronisation
+        results.append(loop.step(time.time_ns()).result)
     return results
 
 
@@ -345,8 +318,6 @@ def with_adapt(cfg: LapctlConfig, timeout_s: float = 0.05) -> LapctlConfig:
 
 def test_the_wrench_reaches_the_adaptation_while_fresh_and_is_held_when_stale(
         cfg: LapctlConfig) -> None:
-    from lapctl.wire.encode import encode_wrench
-
     acfg = with_adapt(cfg)
     ctrl = ScriptedController(acfg)
     tick = Tick(acfg, controller=ctrl, adapter=Robot(acfg.robot.n_joints), clock=lambda: t[0])
@@ -397,32 +368,22 @@ def test_status_says_why_the_adaptation_holds(cfg: LapctlConfig) -> None:
     fresh again, the point follows the wall's push while the arm moves."""
     from lapctl.eval.runner import lockstep_config
     from lapctl.spine.report import status_line, trocar_snapshot
-    from lapctl.wire.encode import encode_wrench
 
     acfg = lockstep_config(with_adapt(cfg))
     ctrl = Controller(acfg, "fully_tracking")
-    robot = Robot(acfg.robot.n_joints)
-    t = [10**18]
-    tick = Tick(acfg, controller=ctrl, adapter=robot, clock=lambda: t[0])
     q = np.asarray(acfg.robot.q_home_rad, dtype=float)
-    k = itertools.count()
+    # A wall push of 0.25 N along the flange's x (0.5 mm at 500 N/m) from tick 10 to 29.
+    loop, _ = drive(acfg, ctrl, SimClock(), Still(q, wrench=lambda k: 10 <= k < 30))
+    tick = loop.tick
     for i in range(30):
-        t[0] = 10**18 + i * 10 * MS
-        feed(tick, q, next(k), t[0])
-        if i == 0:
-            tick.request("enable", None, t[0])
-        if i >= 10:  # a wall push of 0.25 N along the flange's x: 0.5 mm at 500 N/m
-            tick.offer("in/wrench", encode_wrench([0.25, 0.0, 0.0], seq=i, stamp_ns=t[0]), t[0])
-        tick.run(t[0], index=i)
+        loop.step(10**18 + i * 10 * MS)
     snap = trocar_snapshot(tick)
     assert snap is not None
     assert snap["updates"] > 5 and snap["offset_mm"] > 0.01
     assert snap["why"] in ("",) or snap["why"].startswith("anti-windup")
     held_at: list[float] = []
     for i in range(30, 45):  # the sensor stops: 150 ms without a wrench
-        t[0] = 10**18 + i * 10 * MS
-        feed(tick, q, next(k), t[0])
-        tick.run(t[0], index=i)
+        loop.step(10**18 + i * 10 * MS)
         if i == 36:  # the last wrench (at i = 29) is 70 ms old: stale since i = 35
             held_at = list(trocar_snapshot(tick)["p_in_base_m"])  # type: ignore[index]
     p_adapted = held_at
