@@ -6,7 +6,8 @@ robot driver and vision node would: ``in/joint_state`` every step, ``in/keypoint
 Frames keep their capture stamp (plant latency included) mapped onto the wall clock.
 Commands are honoured until their ``valid_until_ns``: when no fresh command arrives the arm
 halts by itself, as the robot side must (docs/method.md section 7). The runner also scores the
-ground truth (FoVSR, AVSS on the true, noise-free tracked point) for the end summary.
+ground truth (FoVSR, AVSS on the true, noise-free tracked point, by :mod:`lapctl.eval.metrics`)
+for the end summary.
 
 :class:`SimAdapter` runs it in-process beside the daemon (commands through :meth:`write`, its own
 client session to the daemon's router); ``lapctl sim`` runs it as its own process, with commands
@@ -16,6 +17,7 @@ from ``out/joint_velocity`` (:meth:`SimRunner.poll_commands`).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from typing import Any
@@ -25,11 +27,11 @@ import zenoh
 
 from hw_adapters.base import Adapter, Array
 from lapctl.config.models import LapctlConfig, PositiveFloat, Strict
+from lapctl.eval.metrics import ViewScore
 from lapctl.exceptions import AdapterError, LapctlError
 from lapctl.messages import KeypointFrame
 from lapctl.net.session import open_session
 from lapctl.spine.clock import FixedRateClock
-from lapctl.spine.fov import fov_margin_px, inside_fov
 from lapctl.wire.decode import decode_joint_velocity
 from lapctl.wire.encode import (
     Sequencer,
@@ -131,15 +133,8 @@ class SimRunner:
         self._last_target: tuple[str, str] | None = None
         self._last_target_ns = 0
         self.error = ""
-        # ground truth and counters
-        c = cfg.fov_center_px
-        self._c_px = (float(c[0]), float(c[1]))
-        self._r_px = cfg.fov.radius_px
-        self.steps = 0
-        self.inside = 0
-        self.avss_sum = 0.0
-        self.out_of_view_events = 0
-        self._was_inside = True
+        # ground truth (the eval's metrics, step by step) and counters
+        self.score = ViewScore(cfg.fov_center_px, cfg.fov.radius_px)
         self.commands = 0
         self.commands_rejected = 0
         self.expired = 0
@@ -271,34 +266,28 @@ class SimRunner:
                 self._last_target = key
                 self._last_target_ns = now_ns
 
+    @property
+    def steps(self) -> int:
+        """Plant steps scored so far."""
+        return self.score.steps
+
     def _score(self, obs: Any) -> None:
-        self.steps += 1
         m = float(np.max(np.abs(obs.qd_rad_s)))
         self.max_qd_rad_s = max(self.max_qd_rad_s, m)
         self.rcm_error_max_m = max(self.rcm_error_max_m, obs.rcm_error_m)
-        s = obs.true_s_px
-        if s is None:
-            inside, ratio = False, 2.0
-        else:
-            margin = fov_margin_px(s, self._c_px, self._r_px)
-            ratio = 1.0 - margin / self._r_px
-            inside = inside_fov(margin)
-        if inside:
-            self.inside += 1
-        self.avss_sum += max(0.0, ratio - 1.0)
-        if self._was_inside and not inside:
-            self.out_of_view_events += 1
-        self._was_inside = inside
+        self.score.add(obs.true_s_px)
 
     def summary(self) -> dict[str, Any]:
-        """Ground-truth figures since the start: FoVSR, AVSS, out-of-view events, counters."""
-        n = max(self.steps, 1)
+        """Ground-truth figures since the start: FoVSR, AVSS (:mod:`lapctl.eval.metrics`: a step
+        without a projection counts as outside in FoVSR and is left out of AVSS), out-of-view
+        events, counters. None where a figure has no step to stand on."""
+        sc = self.score
         return {
-            "fovsr": self.inside / n if self.steps else None,
-            "avss": self.avss_sum / n if self.steps else None,
-            "steps": self.steps,
+            "fovsr": sc.fovsr if sc.steps else None,
+            "avss": sc.avss if math.isfinite(sc.avss) else None,
+            "steps": sc.steps,
             "sim_time_s": round(self.plant.t_s, 3),
-            "out_of_view_events": self.out_of_view_events,
+            "out_of_view_events": sc.out_of_view_events,
             "commands": self.commands,
             "commands_rejected": self.commands_rejected,
             "expired": self.expired,

@@ -31,7 +31,7 @@ def radial_distance(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> 
 
 def inside_fov(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> NDArray[np.bool_]:
     """True where the point is inside the FoV disk; a NaN point is outside (the one definition,
-    :func:`lapctl.spine.report.inside_fov`)."""
+    :func:`lapctl.spine.fov.inside_fov`)."""
     s = _points(s_px)
     return np.asarray(_inside(np.asarray(_margin(s, center_px, radius_px))))
 
@@ -42,14 +42,24 @@ def fovsr(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> float:
     return float(np.mean(ins)) if ins.size else float("nan")
 
 
-def avss(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> float:
-    """Average violation severity (paper IV-A): mean of ``max(0, |s - s_c| / r - 1)``.
+def violation(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> Array:
+    """Violation severity of each step, ``max(0, |s_k - s_c| / r - 1)`` (K,) [r]: 0 inside the
+    FoV, the distance beyond its edge outside; NaN where ``s_k`` has no projection."""
+    return np.asarray(np.maximum(0.0, radial_distance(s_px, center_px, radius_px) - 1.0))
 
-    Steps without a projection are left out.
+
+def avss(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> float:
+    """Average violation severity (paper IV-A): the mean of :func:`violation` over the steps
+    where the point has a projection [r]; NaN when it has none.
+
+    A step without a projection (the point behind the camera) is left out: it has no distance
+    from the centre to measure. It is not left unscored: FoVSR and the out-of-view events count
+    it as outside. The eval, the sweep and the simulator's summary (:class:`ViewScore`) use
+    this one definition.
     """
-    rho = radial_distance(s_px, center_px, radius_px)
-    rho = rho[np.isfinite(rho)]
-    return float(np.mean(np.maximum(0.0, rho - 1.0))) if rho.size else float("nan")
+    v = violation(s_px, center_px, radius_px)
+    v = v[np.isfinite(v)]
+    return float(np.mean(v)) if v.size else float("nan")
 
 
 def deviation(s_px: ArrayLike, s_ref_px: ArrayLike, radius_px: float) -> tuple[float, float]:
@@ -94,9 +104,52 @@ def path_length(p_m: ArrayLike) -> float:
 
 
 def out_of_view_events(s_px: ArrayLike, center_px: ArrayLike, radius_px: float) -> int:
-    """Number of inside -> outside transitions of the FoV disk."""
+    """Number of inside -> outside transitions of the FoV disk (a run that starts outside
+    has no transition at its first step)."""
     ins = inside_fov(s_px, center_px, radius_px)
     return int(np.sum(ins[:-1] & ~ins[1:]))
+
+
+class ViewScore:
+    """:func:`fovsr`, :func:`avss` and :func:`out_of_view_events` of a run scored one step at
+    a time, by the same functions (the simulator's ground truth over a run of any length:
+    nothing is kept per step). ``center_px`` (2,), ``radius_px`` the FoV [px]."""
+
+    def __init__(self, center_px: ArrayLike, radius_px: float) -> None:
+        self.center_px = np.asarray(center_px, dtype=float)
+        self.radius_px = float(radius_px)
+        self.steps = 0
+        self.inside = 0
+        self.out_of_view_events = 0
+        self._violation_sum = 0.0
+        self._projected = 0
+        self._was_inside: bool | None = None
+        self._nan = np.full((1, 2), np.nan)
+
+    def add(self, s_px: ArrayLike | None) -> bool:
+        """Score one step's point (2,) [px] (None: no projection); True when inside."""
+        s = self._nan if s_px is None else np.asarray(s_px, dtype=float).reshape(1, 2)
+        ins = bool(inside_fov(s, self.center_px, self.radius_px)[0])
+        v = float(violation(s, self.center_px, self.radius_px)[0])
+        self.steps += 1
+        self.inside += int(ins)
+        if np.isfinite(v):
+            self._violation_sum += v
+            self._projected += 1
+        if self._was_inside and not ins:
+            self.out_of_view_events += 1
+        self._was_inside = ins
+        return ins
+
+    @property
+    def fovsr(self) -> float:
+        """Share of the steps inside (NaN before the first)."""
+        return self.inside / self.steps if self.steps else float("nan")
+
+    @property
+    def avss(self) -> float:
+        """Mean violation over the steps with a projection (NaN without one)."""
+        return self._violation_sum / self._projected if self._projected else float("nan")
 
 
 def pred_rmse(

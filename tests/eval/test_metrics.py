@@ -25,6 +25,30 @@ def test_avss() -> None:
     assert m.avss(np.array([[30.0, 40.0]]), (0, 0), 10.0) == pytest.approx(4.0)
 
 
+def test_avss_leaves_out_steps_without_a_projection() -> None:
+    # The missing step of S is neither a violation of 1.0 nor a zero: 0.1 over the 4 steps.
+    assert m.violation(S, (0, 0), 10.0)[3] != m.violation(S, (0, 0), 10.0)[3]  # NaN
+    assert m.avss(S, (0, 0), 10.0) == pytest.approx(0.1 / 4)
+    assert math.isnan(m.avss(np.full((3, 2), NAN), (0, 0), 10.0))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_step_by_step_score_is_the_array_metrics(seed: int) -> None:
+    """ViewScore (the simulator's) against fovsr / avss / out_of_view_events on the whole run:
+    points in and out of the disk, some without a projection, the run starting outside."""
+    rng = np.random.default_rng(seed)
+    s = rng.normal(0.0, 12.0, (400, 2))
+    s[rng.random(400) < 0.1] = NAN
+    s[0] = (30.0, 0.0)
+    vs = m.ViewScore((1.0, -2.0), 10.0)
+    inside = [vs.add(None if np.isnan(p[0]) else p) for p in s]
+    assert inside == m.inside_fov(s, (1.0, -2.0), 10.0).tolist()
+    assert vs.steps == 400
+    assert vs.fovsr == pytest.approx(m.fovsr(s, (1.0, -2.0), 10.0), abs=1e-15)
+    assert vs.avss == pytest.approx(m.avss(s, (1.0, -2.0), 10.0), rel=1e-12)
+    assert vs.out_of_view_events == m.out_of_view_events(s, (1.0, -2.0), 10.0) > 5
+
+
 def test_out_of_view_events() -> None:
     s = np.array([[0, 0], [0, 0], [20, 0], [20, 0], [0, 0], [0, 20], [0, 0]], dtype=float)
     assert m.out_of_view_events(s, (0, 0), 10.0) == 2
