@@ -4,7 +4,7 @@
 
 Runs the embedded default (configs/sim.toml: the sim adapter in-process, a real Zenoh session)
 with the view server and a subscribed WebSocket client; the view is switched on and off in
-alternating windows (lapctl/view/overhead.py). Needs the test extras (websockets).
+alternating windows (lapctl/bench/view_overhead.py). Needs the test extras (websockets).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ import argparse
 import json
 import logging
 
+from lapctl.bench.view_overhead import measure_view_overhead
 from lapctl.daemon.app import limit_blas_threads, load
-from lapctl.view.overhead import measure_view_overhead
 
 
 def main() -> int:

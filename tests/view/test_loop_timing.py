@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 
+from lapctl.bench.view_overhead import compare_windows, measure_view_overhead
 from lapctl.daemon.app import load
 from lapctl.view import TOPICS
-from lapctl.view.overhead import compare_windows, measure_view_overhead
 
 pytestmark = pytest.mark.integration
 
