@@ -33,7 +33,7 @@ from lapctl.config.models import LapctlConfig
 from lapctl.eval.runner import run_closed_loop
 from lapctl.gp.actuator import ActuatorModel, excitation
 from lapctl.gp.actuator_gp import fit_actuator_gp
-from lapctl.sim.actuator import oracle_actuator, true_actuator_params
+from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario, load_scenario, load_scenario_config
 

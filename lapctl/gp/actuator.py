@@ -391,7 +391,7 @@ class _DeadBandLag:
 
 class KnownActuator(_DeadBandLag):
     """An actuator of known parameters whose lag state ``state()`` (n,) [rad/s] comes from
-    elsewhere (the simulator's oracle: :class:`lapctl.sim.actuator.OracleActuator`); full
+    elsewhere (the simulator's oracle: :func:`lapctl.eval.actuator_oracle.oracle_actuator`); full
     confidence, exact parameters (no parameter variance), learns nothing."""
 
     def __init__(self, params: ActuatorParams, cfg: ActuatorConfig, robot: RobotConfig,

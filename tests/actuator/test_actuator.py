@@ -23,7 +23,7 @@ from lapctl.gp.actuator import (
     static_inverse,
     static_map,
 )
-from lapctl.sim.actuator import oracle_actuator, true_actuator_params
+from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.sim.plant import SimPlant, friction_velocity, friction_velocity_inverse
 from lapctl.sim.scenario import Scenario, load_scenario, load_scenario_config
 

@@ -1,4 +1,4 @@
-"""The simulator's TRUE actuator as an :class:`lapctl.gp.actuator.Actuator` (issue 27).
+"""The simulator's TRUE actuator as an :class:`lapctl.gp.actuator.Actuator`, for the `oracle_actuator` variant (in eval: lapctl/sim must not import the learned parts).
 
 The plant (:class:`lapctl.sim.plant.SimPlant`) runs each joint's command through
 :func:`lapctl.sim.plant.friction_velocity` (dead band ``coulomb_rad_s``, gain
