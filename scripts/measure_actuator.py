@@ -30,10 +30,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from lapctl.config.models import LapctlConfig
+from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.eval.runner import run_closed_loop
 from lapctl.gp.actuator import ActuatorModel, excitation
 from lapctl.gp.actuator_gp import fit_actuator_gp
-from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario, load_scenario, load_scenario_config
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from lapctl.config.models import LapctlConfig
+from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.exceptions import LapctlError
 from lapctl.gp.actuator import (
     ActuatorModel,
@@ -23,7 +24,6 @@ from lapctl.gp.actuator import (
     static_inverse,
     static_map,
 )
-from lapctl.eval.actuator_oracle import oracle_actuator, true_actuator_params
 from lapctl.sim.plant import SimPlant, friction_velocity, friction_velocity_inverse
 from lapctl.sim.scenario import Scenario, load_scenario, load_scenario_config
 
