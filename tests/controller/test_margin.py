@@ -13,9 +13,9 @@ import pytest
 
 from lapctl.config import LapctlConfig
 from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
-from lapctl.controller.controller import params_for
 from lapctl.gp.propagate import lambda_max_2x2
 from lapctl.vpc import build_qp, get_preset
+from lapctl.vpc.params import params_for
 from lapctl.vpc.problem import VpcInputs
 from tests.controller.test_two_tips import two_tip_cfg
 from tests.vpc.problems import default_cfg, no_trocar_cfg

@@ -8,9 +8,9 @@ import numpy as np
 
 from lapctl.camera import EyeInHand
 from lapctl.config import LapctlConfig, load_config
-from lapctl.controller.controller import params_for
 from lapctl.kinematics.rcm import RcmModel, trocar_at_pose
 from lapctl.vpc import VpcInputs, VpcParams, get_preset
+from lapctl.vpc.params import params_for
 from lapctl.vpc.problem import RcmLinearization
 
 ROOT = Path(__file__).resolve().parents[2]
