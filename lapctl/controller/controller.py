@@ -15,13 +15,14 @@ from numpy.typing import NDArray
 from lapctl import accel
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
+from lapctl.controller.rcm_state import RcmTrack
 from lapctl.controller.types import CycleOutput
 from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.tips import TipState, TipTracker
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.horizon import gp_horizon
-from lapctl.kinematics.rcm import RcmModel, RcmState
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
 from lapctl.messages import CycleStatus, KeypointFrame, Target
 from lapctl.vpc.build import build_qp, structure
@@ -30,7 +31,7 @@ from lapctl.vpc.lean import QpBuilder
 from lapctl.vpc.params import params_for
 from lapctl.vpc.prediction import predict_free
 from lapctl.vpc.presets import get_preset
-from lapctl.vpc.problem import QP, RcmLinearization, TipInputs, VpcInputs
+from lapctl.vpc.problem import QP, TipInputs, VpcInputs
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
@@ -126,23 +127,7 @@ class Controller:
         if gp_offline is not None:
             self.gp.set_offline(*gp_offline)
         self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
-        # The trocar (software RCM: QP rows; mechanical: monitored only).
-        self.rcm: RcmModel | None = (
-            RcmModel.from_config(cfg, self.model.arm) if cfg.robot.trocar is not None else None
-        )
-        self._rcm_rows = cfg.robot.rcm == "software"
-        # Online trocar adaptation from the wall force (robot.trocar.adapt; kept over resets:
-        # the port does not move when the controller restarts).
-        self.trocar_adapter: TrocarAdapter | None = None
-        tr = cfg.robot.trocar
-        if self.rcm is not None and tr is not None and tr.adapt is not None:
-            a = tr.adapt
-            self.trocar_adapter = TrocarAdapter(
-                self.rcm.p_trocar_in_base_m, a.wall_stiffness_n_per_m, a.time_constant_s,
-                a.max_offset_m, a.max_rate_m_s, a.max_model_error_m,
-                self.model.T_camera_in_flange[:3, :3].T, a.pose_scale_rad,
-            )
-        self._loop_dt_s = 1.0 / cfg.loop.rate_hz
+        self.trocar = RcmTrack(cfg, self.model)
         self.strategy = ""
         self.set_strategy(strategy or cfg.controller.strategy)
         # Replaces the solve-time check (solve CPU time [us] -> over budget?) when set: a replay
@@ -164,6 +149,16 @@ class Controller:
             "tip_priority_cycles": 0,
         }
         self.reset()
+
+    @property
+    def rcm(self) -> RcmModel | None:
+        """The trocar model about the current (adapted) point; None without a trocar."""
+        return self.trocar.rcm
+
+    @property
+    def trocar_adapter(self) -> TrocarAdapter | None:
+        """The online trocar adaptation (``robot.trocar.adapt``), None without it."""
+        return self.trocar.adapter
 
     # ------------------------------------------------------------------ configuration
 
@@ -220,8 +215,7 @@ class Controller:
         self._cmd_disp: deque[tuple[float, Array, Array, Array, Array]] = deque()
         self._mu_prev = np.zeros((self.params.Np, 2))
         self._holding = False
-        self._rcm_prev: tuple[Array, Array, Array, Array] | None = None
-        self._d_ref_mm: float | None = None
+        self.trocar.reset()
 
     # ------------------------------------------------------------------ inputs
 
@@ -230,13 +224,7 @@ class Controller:
         adapter (ignored without ``robot.trocar.adapt``); used by the next :meth:`step`.
         None: no fresh force this cycle, ``why`` says why (the tick: the wrench is stale or
         never came); the adapted point is then held."""
-        ad = self.trocar_adapter
-        if ad is None:
-            return
-        if f_in_flange_n is None:
-            ad.no_force(why or "no wrench")
-        else:
-            ad.on_force(f_in_flange_n)
+        self.trocar.on_wall_force(f_in_flange_n, why)
 
     def on_target(self, target: Target) -> None:
         """The current surgical target; an image-only target is latched in ``base`` at once."""
@@ -359,26 +347,8 @@ class Controller:
             self._u_commanded = zero
             return CycleOutput(qd=zero, status=CycleStatus.NO_STATE, error="bad joint state")
         self._q = q
-        rcm_st: RcmState | None = None
-        rcm_err = float("nan")
-        rcm_gap = 0.0
-        if self.rcm is not None:
-            T, J_b, J_r = self.model.camera_jacobians(q)
-            ad = self.trocar_adapter
-            if ad is not None:
-                if not np.any(self._u_applied):
-                    if ad.has_force:  # (a stale wrench keeps its own reason)
-                        ad.hold()  # the arm at rest (or held) does not follow the point
-                else:
-                    p_old = ad.p_hat
-                    p_new = ad.step(T, T[:3, :3] @ self.rcm.axis_in_camera, self._loop_dt_s, q)
-                    if p_new is not p_old:
-                        self.rcm = self.rcm.with_trocar(p_new)
-            rcm_st = self.rcm.state_from_pose(T, J_b)
-            rcm_err = rcm_st.error_m
-            rcm_gap = self._rcm_gap(q, rcm_st)
-        else:
-            T, J_r = self.model.camera_jacobian(q)
+        rc = self.trocar.step(q, self._u_applied)
+        T, J_r, rcm_err, rcm_gap = rc.T, rc.J_r, rc.error_m, rc.gap_m
 
         # Estimation: roll the filter forward with the camera motion applied since last cycle.
         if self._t_last is not None and self._J_last is not None:
@@ -413,13 +383,7 @@ class Controller:
         self._pending.clear()
 
         tips: list[TipState | None] = []
-        common: dict[str, object] = {}
-        if self.trocar_adapter is not None:
-            common["trocar_in_base_m"] = self.trocar_adapter.p_hat
-        if rcm_st is not None:
-            common["rcm_linearization"] = (
-                rcm_st.lateral_m, rcm_st.J_lateral,
-                math.sqrt(rcm_err * rcm_err + rcm_st.insertion_m * rcm_st.insertion_m))
+        common: dict[str, object] = self.trocar.outputs(rc)
         if self.virtual:
             tips = self.tracker.states()
             vs = self._virtual_state(T, J_r, tips)
@@ -500,25 +464,7 @@ class Controller:
 
         h_px2 = float(self.cfg.fov.radius_px**2 - np.sum((s0_px - self.c_px) ** 2))
         sigma_px = float(sigma[1] * self.f)
-        rcm_lin = None
-        if self._rcm_rows and rcm_st is not None:
-            B = rcm_st.basis
-            if self._d_ref_mm is None:  # the insertion autonomy starts at is the one held
-                self._d_ref_mm = 1e3 * rcm_st.insertion_m
-            J_lat, J_ins = rcm_st.J_lateral, rcm_st.J_insertion
-            J_pt = None if self.trocar_adapter is None else self.trocar_adapter.point_jacobian()
-            if J_pt is not None:
-                # The adapted point moves with the pose (the pose map): e = (I - z z^T)(p_t - p_c)
-                # and d = -z^T (p_t - p_c) gain its rate, so the plan follows the moving point.
-                z = rcm_st.axis
-                zJ = z @ J_pt
-                J_lat = J_lat + (J_pt - z[:, None] * zJ[None, :])
-                J_ins = J_ins - zJ
-            rcm_lin = RcmLinearization(
-                e0_mm=1e3 * (B.T @ rcm_st.lateral_m), J_mm=1e3 * (B.T @ J_lat),
-                d0_mm=1e3 * rcm_st.insertion_m, Jd_mm=1e3 * J_ins,
-                d_ref_mm=self._d_ref_mm,
-            )
+        rcm_lin = self.trocar.linearization(rc.state)
         x = VpcInputs(
             s0=s0, J=J, drift=drift, mu=mu, sigma=sigma, q0=q, u_prev=self._u_applied,
             s_bar=s_bar, target=target_s, J_target=J_target, rcm=rcm_lin, tips=tip_inputs,
@@ -679,7 +625,7 @@ class Controller:
         """True when zero velocity is optimal: dead-band mode, the zero-input prediction stays
         inside the comfort disk, and stopping now respects the acceleration limit."""
         p = self.params
-        if (self.trocar_adapter is not None and x.rcm is not None and p.rcm is not None
+        if (self.trocar.adapter is not None and x.rcm is not None and p.rcm is not None
                 and float(x.rcm.e0_mm @ x.rcm.e0_mm) > (0.25 * p.rcm.tolerance_mm) ** 2):
             # The adapted trocar moved off the shaft: the RCM cost wants the arm to follow
             # (without it the integrator walks on the sensor noise while the arm stays still).
@@ -734,24 +680,6 @@ class Controller:
         s1 = x.s0 + p.dt_s * (x.J @ u0 + x.drift + m0)
         d = s1 - s_bar[1]
         return float(d @ d)
-
-    def _rcm_gap(self, q: Array, st: RcmState) -> float:
-        """Exact minus linearized lateral RCM error over the step actually taken since the last
-        cycle: ``|e(q) - (e(q_prev) + J_e(q_prev) (q - q_prev))|`` [m] (the rows' exactness
-        check, second order in the step; free: ``e(q)`` is needed anyway). 0 on the first cycle.
-        """
-        prev = self._rcm_prev
-        assert self.rcm is not None
-        p_t = self.rcm.p_trocar_in_base_m
-        self._rcm_prev = (q.copy(), st.lateral_m, st.J_lateral, p_t)
-        if prev is None:
-            return 0.0
-        q_p, e_p, J_p, p_p = prev
-        d = st.lateral_m - (e_p + J_p @ (q - q_p))
-        if p_p is not p_t:  # an adapted trocar point: e is affine in it, (I - z z^T) dp
-            dp = p_t - p_p
-            d -= dp - (st.axis @ dp) * st.axis
-        return float(np.sqrt(d @ d))
 
     def _pixel_to_base(self, s_px: Array, depth_m: float) -> Array:
         assert self._q is not None
