@@ -3,9 +3,7 @@ the evaluation all run this same code)."""
 
 from __future__ import annotations
 
-import math
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -22,6 +20,7 @@ from lapctl.estimation.tips import TipState, TipTracker
 from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.horizon import gp_horizon
+from lapctl.gp.sampler import ResidualSampler
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
 from lapctl.messages import CycleStatus, KeypointFrame, Target
@@ -120,19 +119,6 @@ class Controller:
             est.initial_velocity_std_px_s / self.f, est.max_coast_s, est.fresh_s,
             cfg.camera.working_depth_m,
         )
-        self.features = list(cfg.gp.features)
-        dims = {"s": 2, "u": self.n, "q": self.n, "lag": self.n, "lag_image": 2}
-        self.gp = ResidualGP(cfg.gp, n_inputs=sum(dims[k] for k in self.features))
-        self._gp_offline = gp_offline
-        if gp_offline is not None:
-            self.gp.set_offline(*gp_offline)
-        self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
-        self.trocar = RcmTrack(cfg, self.model)
-        self.strategy = ""
-        self.set_strategy(strategy or cfg.controller.strategy)
-        # Replaces the solve-time check (solve CPU time [us] -> over budget?) when set: a replay
-        # gives the recorded verdicts, so a solve the daemon found too slow is too slow again.
-        self.budget_verdict: Callable[[float], bool] | None = None
         self.counters: dict[str, int] = {
             "frames": 0,
             "frames_stale": 0,
@@ -148,6 +134,18 @@ class Controller:
             "tip_slack_used": 0,
             "tip_priority_cycles": 0,
         }
+        self.gp = ResidualGP(cfg.gp, n_inputs=ResidualSampler.n_inputs(cfg))
+        self.sampler = ResidualSampler(cfg, self.gp, self.counters)
+        self._gp_offline = gp_offline
+        if gp_offline is not None:
+            self.gp.set_offline(*gp_offline)
+        self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
+        self.trocar = RcmTrack(cfg, self.model)
+        self.strategy = ""
+        self.set_strategy(strategy or cfg.controller.strategy)
+        # Replaces the solve-time check (solve CPU time [us] -> over budget?) when set: a replay
+        # gives the recorded verdicts, so a solve the daemon found too slow is too slow again.
+        self.budget_verdict: Callable[[float], bool] | None = None
         self.reset()
 
     @property
@@ -189,15 +187,11 @@ class Controller:
         self._U = np.zeros(self.params.nu)
         self._pending: list[_Frame] = []
         self._last_frame: _Frame | None = None
-        self._anchor: _Frame | None = None
-        self._anchor_v = np.zeros(2)
-        self._anchor_s = np.zeros(2)
         self._u_applied = np.zeros(self.n)
         self._u_commanded = np.zeros(self.n)
         self._J_last: Array | None = None
         self._t_last: float | None = None
         self._qd_meas_prev: Array | None = None
-        self._qd_now: Array | None = None  # the latest measured joint velocity (lag inputs)
         self._q: Array | None = None
         self._depth_m = self.cfg.camera.working_depth_m
         self._target: Target | None = None
@@ -209,10 +203,7 @@ class Controller:
         self._last_tip_capture_s = -np.inf
         self._pending_kin: tuple[float | None, dict[str, Array]] | None = None
         self._conflict = False
-        self._interval_ok = True
-        # Per cycle (end time [s], model camera displacement dt J_s u [f-units], applied u,
-        # lag e = u - measured qd, J_s e): what a GP sample between two frames is formed from.
-        self._cmd_disp: deque[tuple[float, Array, Array, Array, Array]] = deque()
+        self.sampler.reset()
         self._mu_prev = np.zeros((self.params.Np, 2))
         self._holding = False
         self.trocar.reset()
@@ -293,7 +284,7 @@ class Controller:
         if not np.all(np.isfinite(qd)):
             qd = np.zeros(self.n)
         if np.max(np.abs(qd - self._u_commanded), initial=0.0) > 1e-9:
-            self._interval_ok = False
+            self.sampler.invalidate()
         self._u_applied = qd.copy()
 
     def over_budget(self, solve_cpu_us: float) -> bool:
@@ -365,15 +356,9 @@ class Controller:
                     self.tracker.predict(
                         t_s, {k: dt * (Jk @ v) for k, Jk in self._tip_J.items()}
                     )
-                # EQy forms the GP targets against the model's prediction, which uses the
-                # command: friction and cable lag stay in what the GP learns.
-                e = self._u_applied - v
-                self._cmd_disp.append((t_s, dt * (self._J_last @ self._u_applied),
-                                       self._u_applied, e, self._J_last @ e))
-                while self._cmd_disp and self._cmd_disp[0][0] < t_s - 1.0:
-                    self._cmd_disp.popleft()
+                self.sampler.on_cycle(t_s, dt, self._J_last, self._u_applied, v)
         self._qd_meas_prev = qd_meas
-        self._qd_now = qd_meas
+        self.sampler.qd_now = qd_meas
         self._t_last = t_s
         if self.virtual:
             self.tracker.t_s = t_s
@@ -444,8 +429,8 @@ class Controller:
             mu = np.asarray(self.residual_oracle(J, steps, p.dt_s), dtype=float)
             sigma = np.zeros(p.Np + 1)
         elif self.preset.gp:
-            lag = self._lag_along(steps, p.dt_s, J)
-            Z = self._features(s_bar[:-1], steps, q, lag)
+            lag = self.sampler.lag_along(steps, p.dt_s, J)
+            Z = self.sampler.features(s_bar[:-1], steps, q, lag)
             gpc = self.cfg.gp
             realized = None if lag is None else (steps - lag[0]) @ J.T
             mu, var_gp, sigma = gp_horizon(
@@ -575,51 +560,8 @@ class Controller:
         The GP's own answer, whatever the preset; for evaluation against the true residual."""
         if self._q is None or not self.kf.initialized:
             return None
-        uu = np.asarray(u, dtype=float)[None, :]
         J = self._J_last if self._J_last is not None else np.zeros((2, self.n))
-        lag = self._lag_along(uu, self.params.loop_dt_s, J)
-        z = self._features(self.kf.s[None, :], uu, self._q, lag)
-        mean, var = self.gp.predict(z)
-        return mean[0].copy(), float(var[0])
-
-    def _features(
-        self, S: Array, U: Array, q: Array, lag: tuple[Array, Array] | None = None
-    ) -> Array:
-        """GP inputs ``z`` (m, D) from points S (m, 2), inputs U (m, n), the joints q (n,) and
-        the lag inputs ``(E (m, n) [rad/s], J_s E (m, 2) [f-units/s])`` (None: zero)."""
-        cols: list[Array] = []
-        m = S.shape[0]
-        for k in self.features:
-            if k == "s":
-                cols.append(S)
-            elif k == "u":
-                cols.append(U)
-            elif k == "q":
-                cols.append(np.broadcast_to(q, (m, self.n)))
-            elif k == "lag":
-                cols.append(lag[0] if lag is not None else np.zeros((m, self.n)))
-            else:
-                cols.append(lag[1] if lag is not None else np.zeros((m, 2)))
-        return np.hstack(cols)
-
-    def _lag_along(self, steps: Array, dt_s: float, J: Array) -> tuple[Array, Array] | None:
-        """Lag inputs along a plan ``steps`` (m, n) of ``dt_s`` each: the mean over each step of
-        ``e = u_i - qd``, with ``qd`` starting at the measured joint velocity and following
-        the command through a first-order lag of ``gp.lag_time_constant_s`` (the response the
-        GP's lag inputs describe), and ``J_s e`` (m, 2) with ``J`` (2, n). None without lag
-        features; zero lag without a measured joint velocity."""
-        if "lag" not in self.features and "lag_image" not in self.features:
-            return None
-        E = np.zeros_like(steps)
-        if self._qd_now is not None:
-            tau = self.cfg.gp.lag_time_constant_s
-            a = math.exp(-dt_s / tau)
-            mean_share = tau / dt_s * (1.0 - a)  # mean of exp(-t / tau) over one step
-            v = self._qd_now.copy()
-            for i, w in enumerate(steps):
-                E[i] = (w - v) * mean_share  # u - mean qd = (w - v0) x mean of the decay
-                v = w + (v - w) * a
-        return E, E @ J.T
+        return self.sampler.posterior_at(self.kf.s, u, self._q, J, self.params.loop_dt_s)
 
     def _inactive(self, x: VpcInputs, mu: Array) -> bool:
         """True when zero velocity is optimal: dead-band mode, the zero-input prediction stays
@@ -905,51 +847,10 @@ class Controller:
         return tuple(out)
 
     def _fuse(self, fr: _Frame, t_s: float) -> None:
-        """Kalman update with a frame, then maybe a GP residual sample (EQy).
-
-        A sample spans from an anchor frame to the first frame at least
-        ``gp.min_sample_interval_s`` later (several camera frames: per-frame differences of
-        noisy detections would teach the GP the noise, docs/method.md section 6):
-        ``y = (z_b - z_a - sum dt J_s u - T s_dot_inst) / T`` [f-units/s] with the sum over the cycles
-        between the two captures, ``z = [s_a; mean u; q; mean lag]`` over the same cycles.
-        """
-        anchor = self._anchor
+        """Kalman update with a frame, then maybe a GP residual sample (EQy,
+        :class:`~lapctl.gp.sampler.ResidualSampler`)."""
         self.kf.update(fr.z, fr.capture_s)
         self._depth_m = fr.depth_m
         self._last_frame = fr
-        if anchor is None:
-            self._set_anchor(fr)
-            return
-        T_iv = fr.capture_s - anchor.capture_s
-        gpc = self.cfg.gp
-        if T_iv < gpc.min_sample_interval_s:
-            return
-        window = [c for c in self._cmd_disp if anchor.capture_s < c[0] <= fr.capture_s]
-        if T_iv <= gpc.max_sample_interval_s and self._interval_ok and window:
-            # The model's camera displacement between the two captures (not up to now: the
-            # frame is a latency old), and the commands and lag over the same cycles.
-            disp = np.sum([c[1] for c in window], axis=0)
-            u_mean = np.mean([c[2] for c in window], axis=0)
-            lag = (np.mean([c[3] for c in window], axis=0)[None, :],
-                   np.mean([c[4] for c in window], axis=0)[None, :])
-            if gpc.target_source == "filtered":
-                za, zb = self._anchor_s, self.kf.position_at(fr.capture_s)
-            else:
-                za, zb = anchor.z, fr.z
-            y = (zb - za - disp - T_iv * self._anchor_v) / T_iv
-            assert self._q is not None
-            z = self._features(za[None, :], u_mean[None, :], self._q, lag)[0]
-            if self.gp.add_sample(z, y):
-                self.counters["gp_samples"] += 1
-            else:
-                self.counters["gp_rejected"] += 1
-        else:
-            self.counters["gp_rejected"] += 1
-        self._set_anchor(fr)
-
-    def _set_anchor(self, fr: _Frame) -> None:
-        # The instrument's own velocity over the coming interval: the filter's estimate now.
-        self._anchor = fr
-        self._anchor_v = self.kf.s_dot.copy()
-        self._anchor_s = self.kf.position_at(fr.capture_s)  # the filter's, for "filtered" targets
-        self._interval_ok = True
+        assert self._q is not None
+        self.sampler.on_frame(fr.capture_s, fr.z, self.kf, self._q)

@@ -63,7 +63,8 @@ class ExcitationController:
         self.q_lo = np.asarray(r.q_min_rad) + guard
         self.q_hi = np.asarray(r.q_max_rad) - guard
         self.c_px = np.asarray(cfg.fov_center_px, dtype=float)
-        self.rcm = RcmModel.from_config(cfg) if r.rcm == "software" else None
+        # The excitation's own pivot model (the configured port, not the adapted point).
+        self._pivot = RcmModel.from_config(cfg) if r.rcm == "software" else None
         self.on_done = on_done
         self.Z: list[Array] = []
         self.Y: list[Array] = []
@@ -73,25 +74,26 @@ class ExcitationController:
         self.finished = False
         self.counters = {"cycles": 0, "samples": 0, "samples_rejected": 0}
         # Collect every residual sample the real controller forms (its GP window is short).
-        gp = controller.gp
-        original = gp.add_sample
+        controller.gp.on_sample.append(self._on_sample)
 
-        def add_sample(z: Any, y: Any) -> bool:
-            ok = bool(original(z, y))
-            collecting = self._t0_ns is not None and self._fade_from_s is None
-            if ok and collecting and len(self.Z) < self.target_samples:
-                self.Z.append(np.array(z, dtype=float))
-                self.Y.append(np.array(y, dtype=float))
-                self.counters["samples"] += 1
-                if len(self.Z) >= self.target_samples:
-                    self._finish("collected")
-            elif not ok:
-                self.counters["samples_rejected"] += 1
-            return ok
+    def _on_sample(self, z: Array, y: Array, ok: bool) -> None:
+        """The GP's sample hook: keep the sample while the excitation runs at full amplitude."""
+        collecting = self._t0_ns is not None and self._fade_from_s is None
+        if ok and collecting and len(self.Z) < self.target_samples:
+            self.Z.append(np.array(z, dtype=float))
+            self.Y.append(np.array(y, dtype=float))
+            self.counters["samples"] += 1
+            if len(self.Z) >= self.target_samples:
+                self._finish("collected")
+        elif not ok:
+            self.counters["samples_rejected"] += 1
 
-        gp.add_sample = add_sample
+    @property
+    def rcm(self) -> RcmModel | None:
+        """The wrapped controller's trocar model (what the tick checks the filter against)."""
+        return self.ctrl.rcm
 
-    # ---------------------------------------------------------------- ControllerLike
+    # ---------------------------------------------------------------- the controller's port
 
     def set_strategy(self, name: str) -> None:
         self.ctrl.set_strategy(name)
@@ -133,7 +135,7 @@ class ExcitationController:
         if self._fade_from_s is None and (np.any(q < self.q_lo) or np.any(q > self.q_hi)):
             self._begin_fade(t_s, "near a joint limit")
         qd = self.excitation(t_s)
-        if self.rcm is not None:
+        if self._pivot is not None:
             qd = self.rcm_consistent(q, qd)
         self._set_commanded(qd)
         return CycleOutput(qd=qd, status=CycleStatus.OK, s_px=out.s_px, h_px2=out.h_px2,
@@ -160,10 +162,10 @@ class ExcitationController:
         """``qd`` [rad/s] projected onto the null space of the lateral RCM Jacobian at ``q``,
         plus ``-pull pinv(J_e) e``, scaled into the per-joint amplitude: pivots about the
         trocar, drifting back onto it. A zero ``qd`` (faded out, stopped) stays exactly zero."""
-        assert self.rcm is not None
+        assert self._pivot is not None
         if not np.any(qd):
             return np.zeros(self.n)
-        st = self.rcm.state(q)
+        st = self._pivot.state(q)
         J_pinv = np.linalg.pinv(st.J_lateral, rcond=1e-6)
         qd = np.asarray(qd, dtype=float)
         out = qd - J_pinv @ (st.J_lateral @ qd) - pull_per_s * (J_pinv @ st.lateral_m)

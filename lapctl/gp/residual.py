@@ -22,7 +22,7 @@ import os
 import re
 import zipfile
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -256,6 +256,9 @@ class ResidualGP:
         self.informative = cfg.window_policy == "informative"
         #: Online samples refused by ``add_sample`` because they were not finite.
         self.n_rejected = 0
+        #: Called after every :meth:`add_sample` with ``(z (D,), y (2,), accepted)`` (read
+        #: only; e.g. the calibration collects every sample the controller forms).
+        self.on_sample: list[Callable[[Array, Array, bool], None]] = []
         # Prior mean m(z): zero, or "lag": minus the withheld image velocity -J_s (u - qd) read
         # from the inputs e_u_f, e_v_f (what a lag does to the image motion to first order, from
         # the encoders); the GP learns y - m(z).
@@ -344,7 +347,8 @@ class ResidualGP:
         """Put one online sample ``z`` (D,), ``y`` (2,) in the window; False if not finite.
 
         Replaces the oldest window sample once the window is full. O(N D): only the slot's row
-        and column of ``Lambda`` are recomputed. LapctlError on a wrong shape.
+        and column of ``Lambda`` are recomputed. LapctlError on a wrong shape. Then the
+        :attr:`on_sample` hooks, with the outcome.
         """
         zv = np.asarray(z, dtype=float)
         yv = np.asarray(y, dtype=float)
@@ -355,6 +359,8 @@ class ResidualGP:
             )
         if not (np.isfinite(zv).all() and np.isfinite(yv).all()):
             self.n_rejected += 1
+            for hook in self.on_sample:
+                hook(zv, yv, False)
             return False
         if self.informative and self._n_win == self.window:
             slot = self._most_alike_slot(zv)
@@ -376,6 +382,8 @@ class ResidualGP:
         lam[:n, slot] = row
         lam[slot, slot] += self.noise_variance
         self._dirty = True
+        for hook in self.on_sample:
+            hook(zv, yv, True)
         return True
 
     def _most_alike_slot(self, zv: Array) -> int:

@@ -56,6 +56,32 @@ def test_collects_the_controllers_samples_then_stops(cfg: LapctlConfig) -> None:
     # The sample inputs carry the excitation actually applied (u columns), not zeros.
     assert np.abs(Z[:, 2:]).max() > 1e-3
     assert exc.counters["samples_rejected"] == 0
+    # Collected through the GP's hook (the controller's own add_sample is not replaced), and
+    # exactly what the controller's GP took in: the first 10 of its online samples.
+    gp = exc.ctrl.gp
+    assert "add_sample" not in vars(gp) and exc._on_sample in gp.on_sample
+    Zw, Yw = gp.data()
+    np.testing.assert_array_equal(Z, Zw[gp.n_offline : gp.n_offline + 10])
+    np.testing.assert_array_equal(Y, Yw[gp.n_offline : gp.n_offline + 10])
+
+
+def test_a_rejected_sample_is_counted_and_not_collected(cfg: LapctlConfig) -> None:
+    ctrl = Controller(cfg)
+    exc = ExcitationController(cfg, ctrl, samples=10)
+    exc._t0_ns = T0  # the excitation runs
+    d = ctrl.gp.n_inputs
+    assert not ctrl.gp.add_sample(np.full(d, np.nan), np.zeros(2))
+    assert ctrl.gp.add_sample(np.zeros(d), np.ones(2))
+    assert exc.counters["samples_rejected"] == 1 and exc.counters["samples"] == 1
+    Z, Y = exc.samples()
+    np.testing.assert_array_equal(Z, np.zeros((1, d)))
+    np.testing.assert_array_equal(Y, np.ones((1, 2)))
+
+
+def test_the_wrapper_forwards_the_controllers_trocar_model(cfg: LapctlConfig) -> None:
+    ctrl = Controller(cfg)
+    exc = ExcitationController(cfg, ctrl, samples=10)
+    assert exc.rcm is ctrl.rcm
 
 
 def test_fades_out_when_the_view_margin_is_small(cfg: LapctlConfig) -> None:

@@ -135,11 +135,11 @@ def test_horizon_lag_roll_matches_a_fine_integration() -> None:
     steps = rng.uniform(-0.1, 0.1, (8, N))
     J = rng.normal(size=(2, N))
     dt = 0.02
-    assert ctl._lag_along(steps, dt, J) is not None
-    E0, _ = ctl._lag_along(steps, dt, J)  # type: ignore[misc]
+    assert ctl.sampler.lag_along(steps, dt, J) is not None
+    E0, _ = ctl.sampler.lag_along(steps, dt, J)  # type: ignore[misc]
     np.testing.assert_array_equal(E0, 0.0)  # no measured joint velocity yet: no lag known
-    ctl._qd_now = qd0
-    E, EI = ctl._lag_along(steps, dt, J)  # type: ignore[misc]
+    ctl.sampler.qd_now = qd0
+    E, EI = ctl.sampler.lag_along(steps, dt, J)  # type: ignore[misc]
     # Reference: explicit Euler of qd' = (u - qd) / tau with 20000 substeps per step, mean of
     # u - qd over each step.
     qd = qd0.copy()
@@ -221,16 +221,16 @@ def test_a_sample_spans_the_cycles_between_its_two_captures() -> None:
     ctl.gp.add_sample = lambda z, y: seen.append((np.array(z), np.array(y))) or True  # type: ignore[method-assign]
     za, zb = np.array([0.10, -0.02]), np.array([0.13, 0.01])
     ctl._fuse(_Frame(1.0, za, 0.08), 1.04)  # the anchor
-    ctl._anchor_v = np.array([0.01, 0.0])  # the instrument's own velocity over the interval
+    ctl.sampler._anchor_v = np.array([0.01, 0.0])  # the instrument's own velocity over the interval
     rng = np.random.default_rng(0)
-    ctl._cmd_disp = deque()
+    ctl.sampler._cmd_disp = deque()
     for k in range(15):  # cycles ending 1.00 .. 1.14; captures at 1.00 and 1.10
         u, e = rng.normal(0, 0.05, N), rng.normal(0, 0.01, N)
-        ctl._cmd_disp.append((1.0 + 0.01 * k, rng.normal(0, 1e-3, 2), u, e, rng.normal(0, 0.02, 2)))
+        ctl.sampler._cmd_disp.append((1.0 + 0.01 * k, rng.normal(0, 1e-3, 2), u, e, rng.normal(0, 0.02, 2)))
     ctl._fuse(_Frame(1.10, zb, 0.08), 1.14)
     assert len(seen) == 1
     z, y = seen[0]
-    inside = [c for c in ctl._cmd_disp if 1.0 < c[0] <= 1.10 + 1e-12]
+    inside = [c for c in ctl.sampler._cmd_disp if 1.0 < c[0] <= 1.10 + 1e-12]
     assert len(inside) == 10
     disp = np.sum([c[1] for c in inside], axis=0)
     np.testing.assert_allclose(y, (zb - za - disp) / 0.1 - [0.01, 0.0], rtol=1e-9)

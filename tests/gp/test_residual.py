@@ -261,6 +261,29 @@ def test_rejects_non_finite_samples(rng: np.random.Generator, queries: np.ndarra
         gp.predict(np.full((1, D), np.nan))
 
 
+def test_on_sample_hooks_see_every_sample_and_its_outcome(rng: np.random.Generator) -> None:
+    Z, Y = _samples(rng, 4)
+    gp = ResidualGP(CFG, D)
+    seen: list[tuple[np.ndarray, np.ndarray, bool]] = []
+    gp.on_sample.append(lambda z, y, ok: seen.append((z.copy(), y.copy(), ok)))
+    gp.on_sample.append(lambda z, y, ok: seen.append((z.copy(), y.copy(), ok)))
+    assert gp.add_sample(Z[0], Y[0])
+    bad = Z[1].copy()
+    bad[2] = np.nan
+    assert not gp.add_sample(bad, Y[1])
+    with pytest.raises(LapctlError):
+        gp.add_sample(Z[2][:-1], Y[2])  # a wrong shape raises before the hooks
+    assert [ok for _, _, ok in seen] == [True, True, False, False]
+    np.testing.assert_array_equal(seen[0][0], Z[0])
+    np.testing.assert_array_equal(seen[0][1], Y[0])
+    np.testing.assert_array_equal(seen[2][0], bad)
+    # The hooks see the sample after it is in the window.
+    gp2 = ResidualGP(CFG, D)
+    gp2.on_sample.append(lambda z, y, ok: seen.append((gp2.data()[0][-1].copy(), y, ok)))
+    gp2.add_sample(Z[3], Y[3])
+    np.testing.assert_array_equal(seen[-1][0], Z[3])
+
+
 @pytest.mark.parametrize(
     ("z", "y"),
     [(np.zeros(D + 1), np.zeros(2)), (np.zeros(D), np.zeros(3)), (np.zeros((1, D)), np.zeros(2))],
