@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,11 +13,10 @@ from numpy.typing import NDArray
 from lapctl import accel
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
+from lapctl.controller.estimate import Estimator
 from lapctl.controller.rcm_state import RcmTrack
 from lapctl.controller.types import CycleOutput
-from lapctl.estimation.kalman import ImagePointFilter
 from lapctl.estimation.tips import TipState, TipTracker
-from lapctl.estimation.virtual_point import virtual_point
 from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.horizon import gp_horizon
 from lapctl.gp.sampler import ResidualSampler
@@ -39,19 +38,6 @@ _ZERO_TOL = 1e-12
 #: ``oracle(J_f (2, n), U (Np, n), dt_s) -> mu (Np, 2)``: a residual mean from outside the
 #: controller (the simulator's true plant, for the ``oracle`` evaluation variant).
 ResidualOracle = Callable[[Array, Array, float], Array]
-
-
-@dataclass
-class _Frame:
-    capture_s: float
-    z: Array          # tracked point [f-units]
-    depth_m: float
-
-
-@dataclass
-class _TipFrame:
-    capture_s: float
-    points: dict[str, tuple[Array, float | None]]  # id -> (z [f-units], depth_m or None)
 
 
 # Priority rule hysteresis: the tips "cannot both fit" when their predicted separation exceeds
@@ -105,20 +91,6 @@ class Controller:
         self.n = cfg.robot.n_joints
         self.f = cfg.camera.f_px
         self.c_px = np.asarray(cfg.fov_center_px, dtype=float)
-        est = cfg.estimator
-        self.kf = ImagePointFilter(
-            est.measurement_std_px / self.f,
-            est.accel_std_px_s2 / self.f,
-            est.initial_velocity_std_px_s / self.f,
-        )
-        # Virtual point of several tips: one filter per tip (docs/method.md section 5, issue 13).
-        self.virtual = est.tracked == "virtual"
-        self.tracker = TipTracker(
-            list(est.tools), est.max_tips,
-            est.measurement_std_px / self.f, est.accel_std_px_s2 / self.f,
-            est.initial_velocity_std_px_s / self.f, est.max_coast_s, est.fresh_s,
-            cfg.camera.working_depth_m,
-        )
         self.counters: dict[str, int] = {
             "frames": 0,
             "frames_stale": 0,
@@ -136,7 +108,7 @@ class Controller:
         }
         self.gp = ResidualGP(cfg.gp, n_inputs=ResidualSampler.n_inputs(cfg))
         self.sampler = ResidualSampler(cfg, self.gp, self.counters)
-        self._gp_offline = gp_offline
+        self.est = Estimator(cfg, self.model, self.counters, on_frame=self.sampler.on_frame)
         if gp_offline is not None:
             self.gp.set_offline(*gp_offline)
         self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
@@ -147,6 +119,11 @@ class Controller:
         # gives the recorded verdicts, so a solve the daemon found too slow is too slow again.
         self.budget_verdict: Callable[[float], bool] | None = None
         self.reset()
+
+    @property
+    def tracker(self) -> TipTracker:
+        """The tips' filters (virtual mode)."""
+        return self.est.tracker
 
     @property
     def rcm(self) -> RcmModel | None:
@@ -177,31 +154,16 @@ class Controller:
     def set_lean(self, lean: bool) -> None:
         """Run the lean path (True) or the reference path (False) from the next cycle on."""
         self.lean = lean
-        self.kf.closed_form = lean
+        self.est.kf.closed_form = lean
 
     def reset(self) -> None:
         """Forget the track, the online GP window, the warm start and the latched target."""
-        self.kf.reset()
+        self.est.reset()
         self.gp.clear_window()
         self.ws.reset()
         self._U = np.zeros(self.params.nu)
-        self._pending: list[_Frame] = []
-        self._last_frame: _Frame | None = None
         self._u_applied = np.zeros(self.n)
         self._u_commanded = np.zeros(self.n)
-        self._J_last: Array | None = None
-        self._t_last: float | None = None
-        self._qd_meas_prev: Array | None = None
-        self._q: Array | None = None
-        self._depth_m = self.cfg.camera.working_depth_m
-        self._target: Target | None = None
-        self._target_base: Array | None = None
-        self._tips: dict[str, Array] = {}
-        self.tracker.reset()
-        self._tip_J: dict[str, Array] = {}
-        self._pending_tips: list[_TipFrame] = []
-        self._last_tip_capture_s = -np.inf
-        self._pending_kin: tuple[float | None, dict[str, Array]] | None = None
         self._conflict = False
         self.sampler.reset()
         self._mu_prev = np.zeros((self.params.Np, 2))
@@ -219,13 +181,7 @@ class Controller:
 
     def on_target(self, target: Target) -> None:
         """The current surgical target; an image-only target is latched in ``base`` at once."""
-        self._target = target
-        if target.p_in_base_m is not None:
-            self._target_base = np.asarray(target.p_in_base_m, dtype=float)
-        elif target.s_px is not None and self._q is not None:
-            self._target_base = self._pixel_to_base(np.asarray(target.s_px), self._depth_m)
-        else:
-            self._target_base = None
+        self.est.on_target(target)
 
     def on_instruments(
         self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
@@ -233,44 +189,11 @@ class Controller:
         """Instrument tip positions in ``base`` [m] (from the instrument arms' kinematics),
         reported at ``stamp_ns`` (None: now). In virtual mode they are fused into the tips'
         filters at the next :meth:`step`, measured ``estimator.instruments_latency_s`` earlier."""
-        self._tips = {k: np.asarray(v, dtype=float) for k, v in tips.items()}
-        if self.virtual and self.cfg.estimator.use_instruments:
-            cap = None if stamp_ns is None else stamp_ns * 1e-9
-            self._pending_kin = (cap, dict(self._tips))
+        self.est.on_instruments(tips, stamp_ns)
 
     def on_keypoints(self, frame: KeypointFrame, now_ns: int) -> None:
         """Queue a camera frame; it is fused at the next :meth:`step`."""
-        self.counters["frames"] += 1
-        for _, why in frame.dropped:
-            key = f"points_dropped_{why}"
-            self.counters[key] = self.counters.get(key, 0) + 1
-            self.counters["points_dropped"] += 1
-        cap_s = frame.frame_stamp_ns * 1e-9
-        now_s = now_ns * 1e-9
-        est = self.cfg.estimator
-        if now_s - cap_s > est.max_latency_s:
-            self.counters["frames_stale"] += 1
-            return
-        if self.virtual:
-            if cap_s <= self._last_tip_capture_s:
-                self.counters["frames_out_of_order"] += 1
-                return
-            self._last_tip_capture_s = cap_s
-            pts = self._tip_points(frame)
-            if not pts:
-                self.counters["frames_without_point"] += 1
-            self._pending_tips.append(_TipFrame(cap_s, pts))
-            return
-        last = self._pending[-1] if self._pending else self._last_frame
-        if last is not None and cap_s <= last.capture_s:
-            self.counters["frames_out_of_order"] += 1
-            return
-        meas = self._measure(frame)
-        if meas is None:
-            self.counters["frames_without_point"] += 1
-            return
-        s_px, depth = meas
-        self._pending.append(_Frame(cap_s, (s_px - self.c_px) / self.f, depth))
+        self.est.on_keypoints(frame, now_ns)
 
     def note_commanded(self, qd: Array) -> None:
         """Declare ``qd`` [rad/s] as this cycle's intended command (for callers that command the
@@ -330,88 +253,36 @@ class Controller:
         t_s = now_ns * 1e-9
         zero = np.zeros(self.n)
         loop_dt: float | None = None
-        if self._uneven_ticks and self._t_last is not None:
-            gap = t_s - self._t_last
+        est = self.est
+        if self._uneven_ticks and est.t_last_s is not None:
+            gap = t_s - est.t_last_s
             if 0.0 < gap < p.loop_dt_s * (1.0 - 1e-6):  # not a float-rounded period
                 loop_dt = gap
         if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             self._u_commanded = zero
             return CycleOutput(qd=zero, status=CycleStatus.NO_STATE, error="bad joint state")
-        self._q = q
+        est.q = q
         rc = self.trocar.step(q, self._u_applied)
         T, J_r, rcm_err, rcm_gap = rc.T, rc.J_r, rc.error_m, rc.gap_m
-
-        # Estimation: roll the filter forward with the camera motion applied since last cycle.
-        if self._t_last is not None and self._J_last is not None:
-            dt = t_s - self._t_last
-            if dt > 0:
-                # Realized joint velocity over the last interval: the mean of the two
-                # measurements when the robot reports them, else the command.
-                if qd_meas is not None and self._qd_meas_prev is not None:
-                    v = 0.5 * (qd_meas + self._qd_meas_prev)
-                else:
-                    v = self._u_applied
-                self.kf.predict(t_s, dt * (self._J_last @ v))
-                if self.virtual:
-                    self.tracker.predict(
-                        t_s, {k: dt * (Jk @ v) for k, Jk in self._tip_J.items()}
-                    )
-                self.sampler.on_cycle(t_s, dt, self._J_last, self._u_applied, v)
-        self._qd_meas_prev = qd_meas
+        # Estimation: roll the filters forward with the camera motion since the last cycle.
+        moved = est.advance(t_s, qd_meas, self._u_applied)
+        if moved is not None:
+            self.sampler.on_cycle(t_s, moved.dt_s, moved.J, self._u_applied, moved.v)
         self.sampler.qd_now = qd_meas
-        self._t_last = t_s
-        if self.virtual:
-            self.tracker.t_s = t_s
-            self._fuse_tips(T, t_s)
-        for fr in self._pending:
-            self._fuse(fr, t_s)
-        self._pending.clear()
-
-        tips: list[TipState | None] = []
+        est.fuse(T, t_s)
+        view = est.view(T, J_r, t_s)
+        if view is None:
+            self._u_commanded = zero
+            self._U[:] = 0.0
+            return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error=est.lost_reason,
+                               rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
         common: dict[str, object] = self.trocar.outputs(rc)
-        if self.virtual:
-            tips = self.tracker.states()
-            vs = self._virtual_state(T, J_r, tips)
-            if vs is None:
-                self._u_commanded = zero
-                self._J_last = None
-                self._tip_J = {}
-                self._U[:] = 0.0
-                return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no tip tracked",
-                                   rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
-            s0, drift, Sigma0, J, self._depth_m, vp_fresh = vs
-            common["tips_px"] = {
-                st.id: (float(self.c_px[0] + self.f * st.s[0]),
-                        float(self.c_px[1] + self.f * st.s[1]))
-                for st in tips if st is not None
-            }
-            common["tips_fresh"] = {st.id: st.fresh for st in tips if st is not None}
-            common["tips_sigma_px"] = {
-                st.id: float(self.f * np.sqrt(max(float(np.linalg.eigvalsh(st.cov)[-1]), 0.0)))
-                for st in tips if st is not None
-            }
-            common["vp_fresh"] = vp_fresh
-        else:
-            coast_limit = self.cfg.watchdog.keypoint_timeout_s
-            if not self.kf.initialized or t_s - self.kf.last_update_s > coast_limit:
-                if self.kf.initialized and t_s - self.kf.last_update_s > 4 * coast_limit:
-                    self.kf.reset()
-                self._u_commanded = zero
-                self._J_last = None
-                self._U[:] = 0.0
-                return CycleOutput(
-                    qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
-                    rcm_error_m=rcm_err, rcm_gap_m=rcm_gap,
-                )
-            s0 = self.kf.s.copy()
-            s0_px = self.c_px + self.f * s0
-            J = self.model.image_jacobian(s0_px, self._depth_m, J_r) / self.f
-            drift = self.kf.s_dot.copy()
-            Sigma0 = self.kf.position_cov
-            last = self._last_frame
-            common["vp_fresh"] = last is not None and t_s - last.capture_s <= self.cfg.estimator.fresh_s
+        if est.virtual:
+            common.update(tips_px=view.tips_px, tips_fresh=view.tips_fresh,
+                          tips_sigma_px=view.tips_sigma_px)
+        common["vp_fresh"] = view.fresh
+        s0, drift, Sigma0, J, tips = view.s0, view.drift, view.Sigma0, view.J, view.tips
         s0_px = self.c_px + self.f * s0
-        self._J_last = J
         t1 = time.perf_counter_ns()
 
         # Linearization trajectory: the previous solution shifted by one step.
@@ -445,7 +316,7 @@ class Controller:
 
         target_s, J_target = None, None
         if self.preset.tracking == "target":
-            target_s, J_target = self._target_feature(T, J_r, s0_px)
+            target_s, J_target = est.target_feature(T, J_r, s0)
 
         h_px2 = float(self.cfg.fov.radius_px**2 - np.sum((s0_px - self.c_px) ** 2))
         sigma_px = float(sigma[1] * self.f)
@@ -549,6 +420,10 @@ class Controller:
 
     # ------------------------------------------------------------------ pieces
 
+    def tracker_depth(self, tip_id: str, default: float) -> float:
+        """The depth [m] the tip's track holds (``default`` without a track)."""
+        return self.est.tracker_depth(tip_id, default)
+
     @property
     def _uses_mu(self) -> bool:
         return self.preset.gp or self.residual_oracle is not None
@@ -558,10 +433,11 @@ class Controller:
         estimate, joint angles and command ``u`` (n,); None without an estimate or a joint state.
 
         The GP's own answer, whatever the preset; for evaluation against the true residual."""
-        if self._q is None or not self.kf.initialized:
+        est = self.est
+        if est.q is None or not est.kf.initialized:
             return None
-        J = self._J_last if self._J_last is not None else np.zeros((2, self.n))
-        return self.sampler.posterior_at(self.kf.s, u, self._q, J, self.params.loop_dt_s)
+        J = est.J_last if est.J_last is not None else np.zeros((2, self.n))
+        return self.sampler.posterior_at(est.kf.s, u, est.q, J, self.params.loop_dt_s)
 
     def _inactive(self, x: VpcInputs, mu: Array) -> bool:
         """True when zero velocity is optimal: dead-band mode, the zero-input prediction stays
@@ -623,164 +499,6 @@ class Controller:
         d = s1 - s_bar[1]
         return float(d @ d)
 
-    def _pixel_to_base(self, s_px: Array, depth_m: float) -> Array:
-        assert self._q is not None
-        T = self.model.camera_pose(self._q)
-        p_cam = self.model.camera.backproject(s_px, depth_m)
-        return np.asarray(T[:3, :3] @ p_cam + T[:3, 3], dtype=float)
-
-    def _target_px(self, T: Array) -> tuple[Array, float] | None:
-        if self._target_base is None:
-            return None
-        p_cam = T[:3, :3].T @ (self._target_base - T[:3, 3])
-        if p_cam[2] <= 1e-6:
-            return None
-        return self.model.camera.project(p_cam), float(p_cam[2])
-
-    def _target_feature(self, T: Array, J_r: Array, s0_px: Array) -> tuple[Array, Array]:
-        """Classical VPC's feature: the target (or the first tracked point, latched in ``base``)."""
-        if self._target_base is None:
-            self._target_base = self._pixel_to_base(s0_px, self._depth_m)
-        tp = self._target_px(T)
-        if tp is None:
-            raise ValueError("target behind the camera")
-        s_px, d = tp
-        J_t = self.model.image_jacobian(s_px, d, J_r) / self.f
-        return (s_px - self.c_px) / self.f, J_t
-
-    def _measure(self, frame: KeypointFrame) -> tuple[Array, float] | None:
-        """The tracked point [px] and its depth [m] of a frame, or None when it is not visible."""
-        est, cam = self.cfg.estimator, self.cfg.camera
-
-        def depth_of(d: float | None) -> float:
-            if d is not None and cam.min_depth_m <= d <= cam.max_depth_m:
-                return float(d)
-            return cam.working_depth_m
-
-        pts = [k for k in frame.points if k.conf >= est.min_confidence]
-        if est.tracked == "tip":
-            for k in pts:
-                if k.id == est.tip_id:
-                    return np.array([k.u_px, k.v_px]), depth_of(k.depth_m)
-            return None
-        target_id = self._target.id if self._target is not None else None
-        tips = {
-            k.id: (np.array([k.u_px, k.v_px]), depth_of(k.depth_m))
-            for k in pts
-            if k.id != target_id
-        }
-        tgt = None
-        if self._target is not None and self._q is not None:
-            if self._target_base is None and self._target.s_px is not None:
-                self.on_target(self._target)
-            tp = self._target_px(self.model.camera_pose(self._q))
-            if tp is not None:
-                tgt = tp
-        vp = virtual_point(tips, tgt, est.target_weight_max, est.target_weight_distance_px)
-        if vp is None:
-            return None
-        return vp.s_px, vp.depth_m
-
-    # ------------------------------------------------------------------ tips (virtual mode)
-
-    def _tip_points(self, frame: KeypointFrame) -> dict[str, tuple[Array, float | None]]:
-        """The frame's instrument points by id [f-units] (target and low-confidence left out)."""
-        est, cam = self.cfg.estimator, self.cfg.camera
-        target_id = self._target.id if self._target is not None else None
-        out: dict[str, tuple[Array, float | None]] = {}
-        for k in frame.points:
-            if k.conf < est.min_confidence or k.id == target_id:
-                continue
-            d = k.depth_m
-            if d is not None and not cam.min_depth_m <= d <= cam.max_depth_m:
-                d = None
-            out[k.id] = ((np.array([k.u_px, k.v_px]) - self.c_px) / self.f, d)
-        return out
-
-    def _fuse_tips(self, T: Array, t_s: float) -> None:
-        """Fuse queued kinematic reports and camera frames into the tips' filters; a frame that
-        measured every live tip also becomes a virtual-point frame (Kalman + GP samples)."""
-        tr = self.tracker
-        est = self.cfg.estimator
-        if self._pending_kin is not None:
-            stamp_s, tips = self._pending_kin
-            self._pending_kin = None
-            cap = (t_s if stamp_s is None else min(stamp_s, t_s)) - est.instruments_latency_s
-            R, o = T[:3, :3], T[:3, 3]
-            for tid, p_base in tips.items():
-                p_cam = R.T @ (p_base - o)
-                d = float(p_cam[2])
-                if d < 1e-3:  # behind or at the lens: no image point
-                    continue
-                z = (self.model.camera.project(p_cam) - self.c_px) / self.f
-                std = est.instruments_std_m / d  # [f-units]: f * std / d / f
-                tr.update_kinematic(tid, z, cap, std * std, d)
-        for fr in self._pending_tips:
-            for tid, (z, dz) in fr.points.items():
-                tr.update_camera(tid, z, fr.capture_s, dz)
-            live = [st.id for st in tr.states() if st is not None]
-            if live and all(tid in fr.points for tid in live):
-                vp = self._vp_measure(T, {tid: fr.points[tid] for tid in live}, fr.capture_s)
-                if vp is not None:
-                    self._pending.append(vp)
-            elif fr.points:
-                self.counters["frames_partial"] += 1
-        self._pending_tips.clear()
-
-    def _vp_measure(
-        self, T: Array, pts: dict[str, tuple[Array, float | None]], capture_s: float
-    ) -> _Frame | None:
-        """The virtual point measured by one frame that saw every live tip (for the GP)."""
-        wd = self.cfg.camera.working_depth_m
-        tips = {
-            k: (self.c_px + self.f * z, d if d is not None else self.tracker_depth(k, wd))
-            for k, (z, d) in pts.items()
-        }
-        est = self.cfg.estimator
-        vp = virtual_point(
-            tips, self._target_px(T), est.target_weight_max, est.target_weight_distance_px
-        )
-        if vp is None:
-            return None
-        return _Frame(capture_s, (vp.s_px - self.c_px) / self.f, vp.depth_m)
-
-    def tracker_depth(self, tip_id: str, default: float) -> float:
-        """The depth [m] the tip's track holds (``default`` without a track)."""
-        st = self.tracker.live().get(tip_id)
-        return default if st is None else st.depth_m
-
-    def _virtual_state(
-        self, T: Array, J_r: Array, tips: list[TipState | None]
-    ) -> tuple[Array, Array, Array, Array, float, bool] | None:
-        """``(s0, drift, Sigma0, J, depth_m, fresh)`` of ``p_v`` formed from the tips' STATES
-        (not from what is visible now): weights as in :func:`virtual_point` over the live
-        tracks; ``J = sum w_j J_j (+ w_l J_target)``, ``Sigma0 = sum w_j^2 P_j``."""
-        live = [st for st in tips if st is not None]
-        if not live:
-            return None
-        est = self.cfg.estimator
-        tgt = self._target_px(T)
-        px = {st.id: (self.c_px + self.f * st.s, st.depth_m) for st in live}
-        vp = virtual_point(px, tgt, est.target_weight_max, est.target_weight_distance_px)
-        assert vp is not None
-        n = self.n
-        J = np.zeros((2, n))
-        drift = np.zeros(2)
-        Sigma0 = np.zeros((2, 2))
-        self._tip_J = {}
-        for st in live:
-            w = vp.weights.get(st.id, 0.0)
-            Jj = self.model.image_jacobian(px[st.id][0], st.depth_m, J_r) / self.f
-            self._tip_J[st.id] = Jj
-            J += w * Jj
-            drift += w * st.s_dot
-            Sigma0 += w * w * st.cov
-        w_l = vp.weights.get("target", 0.0)
-        if w_l > 0.0 and tgt is not None:
-            J += w_l * self.model.image_jacobian(tgt[0], tgt[1], J_r) / self.f
-        fresh = all(st.fresh for st in live)
-        return (vp.s_px - self.c_px) / self.f, drift, Sigma0, J, float(vp.depth_m), fresh
-
     def _priority_id(self, tips: list[TipState | None]) -> str:
         """The tip that keeps its barrier when the tips cannot all fit (the active tool,
         ``estimator.priority_tip`` or else ``tip_id``; without its track, the first live slot)."""
@@ -809,7 +527,7 @@ class Controller:
         sig_min = np.inf
         for slot in range(p.n_tips):
             st = tips[slot] if slot < len(tips) else None
-            Jj = None if st is None else self._tip_J.get(st.id)
+            Jj = None if st is None else self.est.tip_J.get(st.id)
             if st is None or Jj is None:
                 z2 = np.zeros(2)
                 out.append(TipInputs(z2, np.zeros((2, self.n)), z2, np.zeros((p.Np + 1, 2)),
@@ -845,12 +563,3 @@ class Controller:
                 for slot, t in enumerate(out)
             ]
         return tuple(out)
-
-    def _fuse(self, fr: _Frame, t_s: float) -> None:
-        """Kalman update with a frame, then maybe a GP residual sample (EQy,
-        :class:`~lapctl.gp.sampler.ResidualSampler`)."""
-        self.kf.update(fr.z, fr.capture_s)
-        self._depth_m = fr.depth_m
-        self._last_frame = fr
-        assert self._q is not None
-        self.sampler.on_frame(fr.capture_s, fr.z, self.kf, self._q)

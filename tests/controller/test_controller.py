@@ -211,7 +211,7 @@ def test_horizon_prediction_matches_a_rollout_of_the_plan() -> None:
     U = ctl._U.reshape(p.Nc, p.n)
     s = (np.array(out.s_px) - ctl.c_px) / ctl.f
     for i in range(p.Np):
-        s = s + p.dt_s * (ctl._J_last @ U[min(i, p.Nc - 1)] + ctl.kf.s_dot)
+        s = s + p.dt_s * (ctl.est.J_last @ U[min(i, p.Nc - 1)] + ctl.est.kf.s_dot)
     np.testing.assert_allclose(out.s_horizon_px, ctl.c_px + ctl.f * s, atol=1e-9)
     # The plan moves the point toward the centre.
     c = np.array(cfg.fov_center_px)
@@ -253,7 +253,7 @@ def test_oracle_of_zeros_is_visionsafe_and_its_mean_enters_the_prediction() -> N
                      residual_oracle=lambda J, U, dt: np.tile(mu, (U.shape[0], 1)))
     out = _one_active_step(ctl)
     s0 = (np.array(out.s_px) - ctl.c_px) / ctl.f  # type: ignore[attr-defined]
-    s1 = s0 + ctl.params.loop_dt_s * (ctl._J_last @ out.qd + ctl.kf.s_dot + mu)  # type: ignore[attr-defined]
+    s1 = s0 + ctl.params.loop_dt_s * (ctl.est.J_last @ out.qd + ctl.est.kf.s_dot + mu)  # type: ignore[attr-defined]
     np.testing.assert_allclose(out.s_next_px, ctl.c_px + ctl.f * s1, atol=1e-9)  # type: ignore[attr-defined]
     assert np.sum(out.qd**2) < np.sum(vs.qd**2)  # type: ignore[attr-defined]
 
@@ -275,7 +275,7 @@ def test_plan_is_the_rollout_of_the_plan_at_every_step_with_its_sigma() -> None:
     s = (np.array(out.s_px) - ctl.c_px) / ctl.f
     np.testing.assert_allclose(out.plan_px[0], out.s_px, atol=1e-9)
     for i in range(p.Np):
-        s = s + p.dt_s * (ctl._J_last @ U[min(i, p.Nc - 1)] + ctl.kf.s_dot + mu[i])
+        s = s + p.dt_s * (ctl.est.J_last @ U[min(i, p.Nc - 1)] + ctl.est.kf.s_dot + mu[i])
         np.testing.assert_allclose(out.plan_px[i + 1], ctl.c_px + ctl.f * s, atol=1e-8)
     np.testing.assert_allclose(out.plan_px[-1], out.s_horizon_px, atol=1e-12)
     assert out.plan_sigma_px[1] == pytest.approx(out.sigma_s_px)

@@ -56,7 +56,7 @@ def test_gp_margin_is_the_propagated_gp_variance_alone() -> None:
 
     ctl2 = first_cycle(with_margin(base, "estimate_and_gp"), {"tool1": (1250.0, 760.0)})
     out2 = ctl2.last_out  # type: ignore[attr-defined]
-    lam0 = float(lambda_max_2x2(ctl2.kf.position_cov))
+    lam0 = float(lambda_max_2x2(ctl2.est.kf.position_cov))
     assert lam0 > 0.0
     np.testing.assert_allclose(out2.plan_sigma_px ** 2, f * f * (lam0 + (dt * tube) ** 2),
                                rtol=1e-10)
@@ -103,7 +103,7 @@ def test_the_gp_margin_is_never_looser_than_visionsafe_and_exact_without_varianc
     s0 = (np.array(ctl.last_out.s_px) - ctl.c_px) / ctl.f  # type: ignore[attr-defined]
     sigma = np.asarray(ctl.last_out.plan_sigma_px) / ctl.f  # type: ignore[attr-defined]
     x = VpcInputs(
-        s0=s0, J=ctl._J_last, drift=ctl.kf.s_dot.copy(), mu=np.zeros((p.Np, 2)), sigma=sigma,
+        s0=s0, J=ctl.est.J_last, drift=ctl.est.kf.s_dot.copy(), mu=np.zeros((p.Np, 2)), sigma=sigma,
         q0=np.array(cfg.robot.q_home_rad), u_prev=np.zeros(ctl.n),
         s_bar=np.repeat(s0[None, :], p.Np + 1, axis=0),
     )

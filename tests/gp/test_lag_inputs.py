@@ -208,7 +208,7 @@ def test_a_sample_spans_the_cycles_between_its_two_captures() -> None:
     from collections import deque
 
     from lapctl.controller import Controller
-    from lapctl.controller.controller import _Frame
+    from lapctl.controller.estimate import Frame
     from lapctl.eval.runner import lockstep_config
     from tests.vpc.problems import default_cfg
 
@@ -216,18 +216,18 @@ def test_a_sample_spans_the_cycles_between_its_two_captures() -> None:
     cfg = cfg.model_copy(update={"gp": cfg.gp.model_copy(update={
         "features": ["s", "u", "lag_image"], "min_sample_interval_s": 0.05})})
     ctl = Controller(cfg, strategy="visionsafe_enhanced")
-    ctl._q = np.array(cfg.robot.q_home_rad)
+    ctl.est.q = np.array(cfg.robot.q_home_rad)
     seen: list[tuple[np.ndarray, np.ndarray]] = []
     ctl.gp.add_sample = lambda z, y: seen.append((np.array(z), np.array(y))) or True  # type: ignore[method-assign]
     za, zb = np.array([0.10, -0.02]), np.array([0.13, 0.01])
-    ctl._fuse(_Frame(1.0, za, 0.08), 1.04)  # the anchor
+    ctl.est.fuse_frame(Frame(1.0, za, 0.08))  # the anchor
     ctl.sampler._anchor_v = np.array([0.01, 0.0])  # the instrument's own velocity over the interval
     rng = np.random.default_rng(0)
     ctl.sampler._cmd_disp = deque()
     for k in range(15):  # cycles ending 1.00 .. 1.14; captures at 1.00 and 1.10
         u, e = rng.normal(0, 0.05, N), rng.normal(0, 0.01, N)
         ctl.sampler._cmd_disp.append((1.0 + 0.01 * k, rng.normal(0, 1e-3, 2), u, e, rng.normal(0, 0.02, 2)))
-    ctl._fuse(_Frame(1.10, zb, 0.08), 1.14)
+    ctl.est.fuse_frame(Frame(1.10, zb, 0.08))
     assert len(seen) == 1
     z, y = seen[0]
     inside = [c for c in ctl.sampler._cmd_disp if 1.0 < c[0] <= 1.10 + 1e-12]

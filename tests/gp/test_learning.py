@@ -142,7 +142,7 @@ def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
         mp.undo()
     assert out.status == CycleStatus.OK
     mu_raw, vel, used = seen[-1]
-    np.testing.assert_allclose(vel, steps @ ctl._J_last.T, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(vel, steps @ ctl.est.J_last.T, rtol=1e-9, atol=1e-15)
     np.testing.assert_array_equal(ctl._mu_prev, used)  # what the QP got
     assert np.max(np.linalg.norm(mu_raw, axis=1)) > 10 * np.max(np.linalg.norm(used, axis=1))
     assert np.all(np.linalg.norm(used, axis=1) <= 0.25 * np.linalg.norm(vel, axis=1) + 1e-12)
