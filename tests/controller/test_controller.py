@@ -208,7 +208,7 @@ def test_horizon_prediction_matches_a_rollout_of_the_plan() -> None:
     out = ctl.step(q, 0)
     assert out.status == CycleStatus.OK and out.s_horizon_px is not None
     p = ctl.params
-    U = ctl._U.reshape(p.Nc, p.n)
+    U = ctl.planner.U.reshape(p.Nc, p.n)
     s = (np.array(out.s_px) - ctl.c_px) / ctl.f
     for i in range(p.Np):
         s = s + p.dt_s * (ctl.est.J_last @ U[min(i, p.Nc - 1)] + ctl.est.kf.s_dot)
@@ -270,8 +270,8 @@ def test_plan_is_the_rollout_of_the_plan_at_every_step_with_its_sigma() -> None:
     assert out.plan_px is not None and out.plan_sigma_px is not None
     p = ctl.params
     assert out.plan_px.shape == (p.Np + 1, 2) and out.plan_sigma_px.shape == (p.Np + 1,)
-    U = ctl._U.reshape(p.Nc, p.n)
-    mu = ctl._mu_prev
+    U = ctl.planner.U.reshape(p.Nc, p.n)
+    mu = ctl.planner.mu_prev
     s = (np.array(out.s_px) - ctl.c_px) / ctl.f
     np.testing.assert_allclose(out.plan_px[0], out.s_px, atol=1e-9)
     for i in range(p.Np):
@@ -293,16 +293,16 @@ def test_inactive_plan_is_the_free_motion() -> None:
 
 
 def test_cbf_active_flags_a_binding_barrier_row() -> None:
-    from lapctl.controller.controller import _rows_active
+    from lapctl.vpc.plan import rows_active
     from lapctl.vpc.problem import QP
 
     z = np.zeros(2)
     qp = QP(P=np.eye(2), c=z, A=np.array([[1.0, 0.0], [0.0, 1.0]]), l=np.array([-np.inf, -1.0]),
             u=np.array([1.0, 1.0]), lb=z - 9, ub=z + 9, S0=np.zeros((1, 2)),
             Gamma=np.zeros((2, 2)), rows={"cbf": slice(0, 1)})
-    assert _rows_active(qp, np.array([1.0, 0.0]), "cbf")
-    assert not _rows_active(qp, np.array([0.5, 1.0]), "cbf")  # row 1 binds but is not a CBF row
-    assert not _rows_active(qp, np.array([0.5, 0.0]), "chance")
+    assert rows_active(qp, np.array([1.0, 0.0]), "cbf")
+    assert not rows_active(qp, np.array([0.5, 1.0]), "cbf")  # row 1 binds but is not a CBF row
+    assert not rows_active(qp, np.array([0.5, 0.0]), "chance")
     # In closed loop: an instrument escaping fast makes the barrier bind; classical has none.
     esc = run_loop("visionsafe_enhanced", (1.0, 0.0, 0.0), duration_s=0.5, move_s=0.5,
                    start_cam_m=(0.02, 0.0, 0.08))

@@ -75,14 +75,14 @@ def test_tip_barriers_take_the_same_margin_source() -> None:
     tube = dt * np.sqrt(np.arange(base.controller.horizon_np + 1)
                         * (gp.signal_variance + gp.process_noise_variance))
     ctl = first_cycle(with_margin(base, "gp"), tips)
-    x_tips = ctl._tip_inputs(ctl.tracker.states(), np.zeros((ctl.params.Np, ctl.n)),
+    x_tips = ctl.planner.tip_inputs(ctl.tracker.states(), ctl.est.tip_J, np.zeros((ctl.params.Np, ctl.n)),
                              np.full(ctl.params.Np, gp.signal_variance))
     assert len(x_tips) == 2 and all(t.active for t in x_tips)
     for t in x_tips:
         np.testing.assert_allclose(t.sigma, tube, rtol=1e-12)
     ctl2 = first_cycle(with_margin(base, "estimate_and_gp"), tips)
     states = ctl2.tracker.states()
-    x2 = ctl2._tip_inputs(states, np.zeros((ctl2.params.Np, ctl2.n)),
+    x2 = ctl2.planner.tip_inputs(states, ctl2.est.tip_J, np.zeros((ctl2.params.Np, ctl2.n)),
                           np.full(ctl2.params.Np, gp.signal_variance))
     for t, st in zip(x2, states, strict=True):
         assert st is not None

@@ -134,7 +134,7 @@ def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     try:
         ctl.step(q, 0)
         p = ctl.params
-        U_shift = np.concatenate([ctl._U[p.n :], ctl._U[-p.n :]]).reshape(p.Nc, p.n)
+        U_shift = np.concatenate([ctl.planner.U[p.n :], ctl.planner.U[-p.n :]]).reshape(p.Nc, p.n)
         steps = U_shift[np.minimum(np.arange(p.Np), p.Nc - 1)]
         out = ctl.step(q, 10_000_000)  # the second cycle linearizes about a non-zero plan
     finally:
@@ -143,7 +143,7 @@ def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     assert out.status == CycleStatus.OK
     mu_raw, vel, used = seen[-1]
     np.testing.assert_allclose(vel, steps @ ctl.est.J_last.T, rtol=1e-9, atol=1e-15)
-    np.testing.assert_array_equal(ctl._mu_prev, used)  # what the QP got
+    np.testing.assert_array_equal(ctl.planner.mu_prev, used)  # what the QP got
     assert np.max(np.linalg.norm(mu_raw, axis=1)) > 10 * np.max(np.linalg.norm(used, axis=1))
     assert np.all(np.linalg.norm(used, axis=1) <= 0.25 * np.linalg.norm(vel, axis=1) + 1e-12)
     assert np.all(np.abs(out.qd) <= np.array(cfg.robot.qd_max_rad_s) + 1e-12)
@@ -151,7 +151,7 @@ def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     lean.step(q, 0)
     out_lean = lean.step(q, 10_000_000)
     if kernel_path == "numpy":
-        np.testing.assert_array_equal(lean._mu_prev, used)
+        np.testing.assert_array_equal(lean.planner.mu_prev, used)
     else:  # the compiled posterior sums in another order: equal to rounding
-        np.testing.assert_allclose(lean._mu_prev, used, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(lean.planner.mu_prev, used, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out_lean.qd, out.qd, rtol=0.0, atol=1e-12)
