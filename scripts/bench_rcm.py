@@ -32,11 +32,12 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from lapctl.bench.cycle import gp_offline_set, make_run, rcm_overhead  # noqa: E402
+from lapctl.bench.reference import build_qp  # noqa: E402
 from lapctl.config import load_config  # noqa: E402
 from lapctl.config.models import LapctlConfig  # noqa: E402
 from lapctl.kinematics.rcm import RcmModel  # noqa: E402
 from lapctl.resources import resolve_ref  # noqa: E402
-from lapctl.vpc import build_qp, make_workspace  # noqa: E402
+from lapctl.vpc import make_workspace  # noqa: E402
 from lapctl.vpc.lean import QpBuilder  # noqa: E402
 
 
@@ -51,15 +52,15 @@ def paired(cfg: LapctlConfig, preset: str, cycles: int, repeats: int = 3) -> dic
     captured: list[Any] = []
     run = make_run(cfg, preset, "daqp", gp_offline_set(cfg), None, 0, record=False)
     ctl = run.ctl
-    build = ctl.builder.build
+    build = ctl.planner.builder.build
 
     def capture(x: Any) -> Any:
         captured.append(x)
         return build(x)
 
-    ctl.builder.build = capture  # type: ignore[method-assign]
+    ctl.planner.builder.build = capture  # type: ignore[method-assign]
     run.run(cycles)
-    ctl.builder.build = build  # type: ignore[method-assign]
+    ctl.planner.builder.build = build  # type: ignore[method-assign]
     p = ctl.params
     pn = replace(p, rcm=None)
     builders = {"rcm": QpBuilder(p), "none": QpBuilder(pn)}

@@ -292,9 +292,10 @@ def lean_vs_reference(
 ) -> dict[str, Any]:
     """The lean cycle against the reference path, and back-to-back against paced, in one run.
 
-    One closed loop (``preset``, DAQP) whose controller switches path every ``chunk`` cycles
-    (``Controller.set_lean``: the same state, the same results to rounding), so both paths see
-    the same load and the same scene:
+    Two closed loops (``preset``, DAQP) of the same scene and seed, advanced in turn in chunks
+    of ``chunk`` cycles so that both see the same load: the controller's own, and one on the
+    reference path (:func:`lapctl.bench.reference.use_reference`: ``build_qp`` and filterpy,
+    the same results to rounding). The variants run on them:
 
     - ``lean`` / ``reference``: cycles back to back (as every other bench loop runs them);
       ``lean`` with the compiled kernels of :mod:`lapctl.accel` where numba is installed,
@@ -307,8 +308,14 @@ def lean_vs_reference(
     ``{variant: {stage: summary}, "cycle_p50_ratio_reference_over_lean",
     "cycle_p50_ratio_paced_over_back_to_back"}``.
     """
-    run = make_run(cfg, preset, "daqp", gp_offline_set(cfg), None, seed, record=False)
+    from lapctl.bench.reference import use_reference
+
+    offline = gp_offline_set(cfg)
+    run = make_run(cfg, preset, "daqp", offline, None, seed, record=False)
+    ref = make_run(cfg, preset, "daqp", offline, None, seed, record=False)
+    use_reference(ref.ctl)
     run.run(30)
+    ref.run(30)
     period = 1.0 / cfg.loop.rate_hz
     samples: dict[str, dict[str, list[float]]] = {}
     from lapctl import accel
@@ -319,24 +326,23 @@ def lean_vs_reference(
     while done < n_cycles:
         m = min(chunk, n_cycles - done)
         for v in variants:
-            run.ctl.set_lean(v != "reference")
+            r = ref if v == "reference" else run
             accel.set_enabled(compiled and v in ("lean", "lean_paced"))
-            run.samples = {}
+            r.samples = {}
             if v.endswith("_paced"):
                 for _ in range(m):
                     t0 = time.perf_counter()
-                    run.run(1)
+                    r.run(1)
                     rest = period - (time.perf_counter() - t0)
                     if rest > 0:
                         time.sleep(rest)
             else:
-                run.run(m)
-            for k, vals in run.samples.items():
+                r.run(m)
+            for k, vals in r.samples.items():
                 samples.setdefault(v, {}).setdefault(k, []).extend(vals)
             if progress is not None:
                 progress(m)
         done += m
-    run.ctl.set_lean(True)
     accel.set_enabled(compiled)
     out: dict[str, Any] = {v: {k: summary_us(samples.get(v, {}).get(k, []))
                                for k in ("estimate", "gp", "build", "solve", "cycle", "filter",

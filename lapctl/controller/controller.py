@@ -1,16 +1,7 @@
 """One controller cycle: estimate, learn, predict, build, solve (the daemon, the simulator and
-the evaluation all run this same code).
-
-:class:`Controller` orchestrates the parts, one concern each:
-
-- :mod:`lapctl.controller.rcm_state`: the camera pose, the trocar (RCM state, adaptation, the
-  QP's RCM linearization);
-- :mod:`lapctl.controller.estimate`: the inputs, the Kalman filters, the tips and the virtual
-  point; out: the :class:`~lapctl.controller.estimate.ViewState`;
-- :mod:`lapctl.gp.sampler`: the GP's residual samples (EQy) and inputs;
-- :mod:`lapctl.vpc.plan`: linearization, the GP along the horizon, the tip priority rule, the
-  QP's build and solve, the plan (:mod:`lapctl.vpc.params`: config -> QP parameters).
-"""
+the evaluation all run this same code). :class:`Controller` orchestrates one part per concern:
+the trocar (:mod:`~lapctl.controller.rcm_state`), the estimate (:mod:`~lapctl.controller.estimate`),
+the GP's samples (:mod:`lapctl.gp.sampler`) and the plan (:mod:`lapctl.vpc.plan`)."""
 
 from __future__ import annotations
 
@@ -32,18 +23,16 @@ from lapctl.gp.sampler import ResidualSampler
 from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
 from lapctl.messages import CycleStatus, KeypointFrame, Target
-from lapctl.vpc.plan import Builder, Planner, ResidualOracle
+from lapctl.vpc.plan import Planner, ResidualOracle
 from lapctl.vpc.presets import Preset
 from lapctl.vpc.problem import VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
 
-_COUNTERS = (
-    "frames", "frames_stale", "frames_out_of_order", "frames_without_point", "gp_samples",
-    "gp_rejected", "solve_failed", "internal_errors", "slack_used", "frames_partial",
-    "points_dropped", "tip_slack_used", "tip_priority_cycles",
-)
+_COUNTERS = ("frames", "frames_stale", "frames_out_of_order", "frames_without_point",
+             "gp_samples", "gp_rejected", "solve_failed", "internal_errors", "slack_used",
+             "frames_partial", "points_dropped", "tip_slack_used", "tip_priority_cycles")
 
 
 class Controller:
@@ -94,7 +83,6 @@ class Controller:
 
     @property
     def tracker(self) -> TipTracker:
-        """The tips' filters (virtual mode)."""
         return self.est.tracker
 
     @property
@@ -104,7 +92,6 @@ class Controller:
 
     @property
     def trocar_adapter(self) -> TrocarAdapter | None:
-        """The online trocar adaptation (``robot.trocar.adapt``), None without it."""
         return self.trocar.adapter
 
     @property
@@ -114,10 +101,6 @@ class Controller:
     @property
     def params(self) -> VpcParams:
         return self.planner.params
-
-    @property
-    def builder(self) -> Builder:
-        return self.planner.builder
 
     @property
     def ws(self) -> Workspace:
@@ -135,11 +118,6 @@ class Controller:
         self.planner.set_preset(name)
         self.strategy = name
 
-    def set_lean(self, lean: bool) -> None:
-        """Run the lean path (True) or the reference path (False) from the next cycle on."""
-        self.planner.lean = lean
-        self.est.kf.closed_form = lean
-
     def reset(self) -> None:
         """Forget the track, the online GP window, the warm start and the latched target."""
         self.est.reset()
@@ -153,10 +131,8 @@ class Controller:
     # ------------------------------------------------------------------ inputs
 
     def on_wall_force(self, f_in_flange_n: Array | None, why: str = "") -> None:
-        """The wall's force on the shaft from the flange F/T sensor [N] (3,), for the trocar
-        adapter (ignored without ``robot.trocar.adapt``); used by the next :meth:`step`.
-        None: no fresh force this cycle, ``why`` says why (the tick: the wrench is stale or
-        never came); the adapted point is then held."""
+        """The wall's force on the shaft [N] (3,) in ``flange`` for the trocar adapter, or None
+        with the reason (:meth:`RcmTrack.on_wall_force`); used by the next :meth:`step`."""
         self.trocar.on_wall_force(f_in_flange_n, why)
 
     def on_target(self, target: Target) -> None:
@@ -166,9 +142,8 @@ class Controller:
     def on_instruments(
         self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
     ) -> None:
-        """Instrument tip positions in ``base`` [m] (from the instrument arms' kinematics),
-        reported at ``stamp_ns`` (None: now). In virtual mode they are fused into the tips'
-        filters at the next :meth:`step`, measured ``estimator.instruments_latency_s`` earlier."""
+        """Instrument tip positions in ``base`` [m] reported at ``stamp_ns`` (None: now); fused
+        at the next :meth:`step` (virtual mode, :meth:`Estimator.on_instruments`)."""
         self.est.on_instruments(tips, stamp_ns)
 
     def on_keypoints(self, frame: KeypointFrame, now_ns: int) -> None:

@@ -2,10 +2,10 @@
 
 The state ``[s_x, s_y, v_x, v_y]`` has two axes with the same dynamics, noise and measurement
 row, so its covariance stays ``kron(P2, I2)`` (one 2x2 block per axis, no cross terms): the
-step is written in closed form on that block (a few dozen float operations instead of
-filterpy's generic 4x4 algebra and ``inv``). filterpy's ``KalmanFilter`` holds the state and is
-the reference (``tests/estimation/test_kalman.py`` checks the two agree), and it runs the step
-whenever the covariance is not of that form or ``closed_form=False``.
+step is written in closed form on that block (a few dozen float operations instead of a
+generic 4x4 filter's algebra and ``inv``). The reference is filterpy's generic
+``KalmanFilter`` on the same state (:class:`lapctl.bench.reference.FilterpyPointFilter`;
+``tests/estimation/test_kalman.py`` checks that the two agree).
 """
 
 from __future__ import annotations
@@ -13,8 +13,6 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
@@ -27,7 +25,8 @@ class ImagePointFilter:
     ``s_dot_inst`` its own image velocity (the instrument's motion). Each cycle
     :meth:`predict` adds the camera-induced displacement ``dt J_s u`` (the control input);
     :meth:`update` fuses a frame captured ``latency_s`` ago by comparing it with the state
-    rolled back over the displacements applied since capture.
+    rolled back over the displacements applied since capture. ``x`` (4,) the state, ``P``
+    (4, 4) its covariance (of the form ``kron(P2, I2)``).
     """
 
     def __init__(
@@ -36,48 +35,30 @@ class ImagePointFilter:
         accel_std: float,
         init_vel_std: float,
         history_s: float = 0.5,
-        closed_form: bool = True,
     ) -> None:
         self.meas_var = meas_std**2
         self.accel_var = accel_std**2
         self.init_vel_var = init_vel_std**2
         self.history_s = history_s
-        self.closed_form = closed_form
-        self.kf = KalmanFilter(dim_x=4, dim_z=2, dim_u=2)
-        self.kf.B = np.vstack([np.eye(2), np.zeros((2, 2))])
-        self.kf.R = np.eye(2) * self.meas_var
-        self._H = np.hstack([np.eye(2), np.zeros((2, 2))])
-        self._F_cache: dict[float, tuple[Array, Array]] = {}
+        self.x: Array = np.zeros(4)
+        self.P: Array = np.eye(4)
         # (time_s, camera-induced displacement applied over the step ending at time_s)
         self._applied: deque[tuple[float, Array]] = deque()
         self.initialized = False
         self.t_s = 0.0
         self.last_update_s = -np.inf
 
-    def _F_Q(self, dt: float) -> tuple[Array, Array]:
-        """``F`` and ``Q`` (4x4) of a step ``dt`` rounded to 1 us (the daemon's periods jitter by
-        microseconds: every entry of the cache is the function of its key alone)."""
-        key = round(dt, 6)
-        hit = self._F_cache.get(key)
-        if hit is None:
-            F = np.eye(4)
-            F[0, 2] = F[1, 3] = key
-            Q = Q_discrete_white_noise(dim=2, dt=key, var=self.accel_var, block_size=2,
-                                       order_by_dim=False)
-            if len(self._F_cache) > 64:
-                self._F_cache.clear()
-            hit = self._F_cache[key] = (F, Q)
-        return hit
-
     def reset(self) -> None:
         """Forget the track (view lost for long, or strategy reset)."""
         self.initialized = False
         self._applied.clear()
 
-    def initialize(self, s: Array, t_s: float) -> None:
-        """Start a track at ``s`` (2,) with zero velocity at time ``t_s``."""
-        self.kf.x = np.array([s[0], s[1], 0.0, 0.0])
-        self.kf.P = np.diag([self.meas_var, self.meas_var, self.init_vel_var, self.init_vel_var])
+    def initialize(self, s: Array, t_s: float, pos_var: float | None = None) -> None:
+        """Start a track at ``s`` (2,) with zero velocity at time ``t_s``, position variance
+        ``pos_var`` [f-units^2] per axis (None: the measurement variance)."""
+        self.x = np.array([s[0], s[1], 0.0, 0.0])
+        pv = self.meas_var if pos_var is None else pos_var
+        self.P = np.diag([pv, pv, self.init_vel_var, self.init_vel_var])
         self.initialized = True
         self.t_s = t_s
         self.last_update_s = t_s
@@ -90,21 +71,7 @@ class ImagePointFilter:
         dt = t_s - self.t_s
         if dt <= 0.0:
             return
-        if self.closed_form and self._isotropic():
-            x, P = self.kf.x, self.kf.P
-            h = round(dt, 6)  # the step of _F_Q, and its Q in closed form (filterpy's formula)
-            v = self.accel_var
-            q11, q12, q22 = (0.25 * h**4) * v, (0.5 * h**3) * v, (h**2) * v
-            ux, uy = float(camera_disp[0]), float(camera_disp[1])
-            vx, vy = float(x[2]), float(x[3])
-            x[0] = x[0] + h * vx + ux
-            x[1] = x[1] + h * vy + uy
-            a, b, d = float(P[0, 0]), float(P[0, 2]), float(P[2, 2])
-            # F P2 F^T + Q2 with F = [[1, h], [0, 1]] (filterpy's order of operations).
-            self._set_P((a + h * b) + h * (b + h * d) + q11, b + h * d + q12, d + q22)
-        else:
-            F, Q = self._F_Q(dt)
-            self.kf.predict(u=camera_disp, F=F, Q=Q)
+        self._predict_step(dt, camera_disp)
         self.t_s = t_s
         self._applied.append((t_s, np.asarray(camera_disp, dtype=float).copy()))
         horizon = t_s - self.history_s
@@ -134,36 +101,37 @@ class ImagePointFilter:
             for t, d in self._applied:
                 if t > capture_s:
                     disp += d
-        if self.closed_form and self._isotropic():
-            self._update_closed(float(z[0]) + float(disp[0]), float(z[1]) + float(disp[1]), lag,
-                                self.meas_var if meas_var is None else meas_var)
-            self.last_update_s = self.t_s
-            return
-        H = self._H
-        if lag > 0.0:
-            H = H.copy()
-            H[0, 2] = H[1, 3] = -lag
-        R = None if meas_var is None else np.eye(2) * meas_var
-        self.kf.update(np.asarray(z, dtype=float) + disp, R=R, H=H)
+        self._update_step(float(z[0]) + float(disp[0]), float(z[1]) + float(disp[1]), lag,
+                          self.meas_var if meas_var is None else meas_var)
         self.last_update_s = self.t_s
 
-    def _isotropic(self) -> bool:
-        """The covariance is ``kron(P2, I2)`` (both axes the same block, no cross terms)."""
-        P = self.kf.P
-        return bool(P[0, 0] == P[1, 1] and P[2, 2] == P[3, 3] and P[0, 2] == P[1, 3]
-                    and P[2, 0] == P[0, 2] and P[0, 1] == 0.0 and P[0, 3] == 0.0
-                    and P[1, 2] == 0.0 and P[2, 3] == 0.0)
+    def _predict_step(self, dt: float, camera_disp: Array) -> None:
+        """``x <- F x + [u; 0]``, ``P <- F P F^T + Q`` over ``h = dt`` rounded to 1 us (the
+        daemon's periods jitter by microseconds), per axis ``F = [[1, h], [0, 1]]`` and the
+        white-noise acceleration ``Q = a [[h^4 / 4, h^3 / 2], [h^3 / 2, h^2]]``."""
+        x, P = self.x, self.P
+        h = round(dt, 6)
+        v = self.accel_var
+        q11, q12, q22 = (0.25 * h**4) * v, (0.5 * h**3) * v, (h**2) * v
+        ux, uy = float(camera_disp[0]), float(camera_disp[1])
+        vx, vy = float(x[2]), float(x[3])
+        x[0] = x[0] + h * vx + ux
+        x[1] = x[1] + h * vy + uy
+        a, b, d = float(P[0, 0]), float(P[0, 2]), float(P[2, 2])
+        # F P2 F^T + Q2 (filterpy's order of operations).
+        self._set_P((a + h * b) + h * (b + h * d) + q11, b + h * d + q12, d + q22)
 
     def _set_P(self, a: float, b: float, d: float) -> None:
-        P = self.kf.P
+        P = self.P
         P[0, 0] = P[1, 1] = a
         P[0, 2] = P[2, 0] = P[1, 3] = P[3, 1] = b
         P[2, 2] = P[3, 3] = d
 
-    def _update_closed(self, zx: float, zy: float, lag: float, r: float) -> None:
-        """Per axis: ``h = [1, -lag]``, ``S = h P2 h^T + r``, ``K = P2 h^T / S``, Joseph form
-        ``P2 = (I - K h) P2 (I - K h)^T + r K K^T`` (as filterpy's update)."""
-        x, P = self.kf.x, self.kf.P
+    def _update_step(self, zx: float, zy: float, lag: float, r: float) -> None:
+        """The measurement ``(zx, zy)`` plus the camera displacements since its capture, ``lag``
+        [s] old, variance ``r``. Per axis: ``h = [1, -lag]``, ``S = h P2 h^T + r``,
+        ``K = P2 h^T / S``, Joseph form ``P2 = (I - K h) P2 (I - K h)^T + r K K^T``."""
+        x, P = self.x, self.P
         a, b, d = float(P[0, 0]), float(P[0, 2]), float(P[2, 2])
         L = lag
         S = a - 2.0 * L * b + L * L * d + r
@@ -187,12 +155,12 @@ class ImagePointFilter:
     @property
     def s(self) -> Array:
         """Position estimate (2,) [f-units]."""
-        return self.kf.x[:2]
+        return self.x[:2]
 
     @property
     def s_dot(self) -> Array:
         """Own-velocity estimate (2,) [f-units/s]."""
-        return self.kf.x[2:]
+        return self.x[2:]
 
     def position_at(self, capture_s: float) -> Array:
         """The position estimate (2,) [f-units] rolled back to ``capture_s`` (at or before the
@@ -206,4 +174,4 @@ class ImagePointFilter:
     @property
     def position_cov(self) -> Array:
         """Position covariance (2, 2) [f-units^2]: ``Sigma_0`` of EQcov."""
-        return self.kf.P[:2, :2]
+        return self.P[:2, :2]

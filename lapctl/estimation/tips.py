@@ -144,8 +144,7 @@ class TipTracker:
         if tr is None or capture_s <= tr.last_kin_s:
             return False
         if not tr.kf.initialized:
-            tr.kf.initialize(np.asarray(z, dtype=float), self.t_s)
-            tr.kf.kf.P[:2, :2] = np.eye(2) * meas_var
+            tr.kf.initialize(np.asarray(z, dtype=float), self.t_s, pos_var=meas_var)
         else:
             tr.kf.update(np.asarray(z, dtype=float), capture_s, meas_var, camera_compensated=True)
         if tr.last_camera_s < capture_s - self.fresh_s:

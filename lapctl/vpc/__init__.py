@@ -1,6 +1,5 @@
 """Visual predictive control: the condensed QP (EQfinal), its pieces, and solver workspaces."""
 
-from lapctl.vpc.build import build_qp
 from lapctl.vpc.presets import PRESETS, Preset, get_preset
 from lapctl.vpc.problem import QP, TipInputs, VpcInputs, VpcParams
 from lapctl.vpc.solvers import (
@@ -22,7 +21,6 @@ __all__ = [
     "VpcInputs",
     "VpcParams",
     "Workspace",
-    "build_qp",
     "get_preset",
     "make_workspace",
 ]

@@ -19,7 +19,7 @@ INF = np.inf
 def acceleration_rows(p: VpcParams, x: VpcInputs) -> Rows:
     """``|u_0 - u_prev| <= qdd_max loop_dt`` and ``|u_{k+1} - u_k| <= qdd_max dt``.
 
-    :func:`lapctl.vpc.build.build_qp` caches this matrix (and the joint-limit rows, ``A_q`` of
+    :func:`lapctl.vpc.build.structure` caches this matrix (and the joint-limit rows, ``A_q`` of
     :func:`lapctl.vpc.prediction.joint_map`) per parameters and fills only the bounds per cycle.
     """
     n, Nc = p.n, p.Nc

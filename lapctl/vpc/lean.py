@@ -1,6 +1,6 @@
 """The QP of one cycle built in one pass into arrays allocated once per parameters.
 
-:class:`QpBuilder` gives the same QP as :func:`lapctl.vpc.build.build_qp` (the reference; the
+:class:`QpBuilder` gives the same QP as :func:`lapctl.bench.reference.build_qp` (the reference; the
 equality is tested, ``tests/vpc/test_lean.py``) with about a third of its numpy calls: the
 constant rows are stored already scaled, the input map ``Gamma`` is written through a 4-D
 view, the variable rows' slack columns come from one template copy, and the row norms of the

@@ -24,7 +24,7 @@ from lapctl.gp import ResidualGP, propagate_sigma_s
 from lapctl.gp.horizon import gp_horizon
 from lapctl.gp.sampler import ResidualSampler
 from lapctl.messages import CycleStatus
-from lapctl.vpc.build import build_qp, structure
+from lapctl.vpc.build import structure
 from lapctl.vpc.constraints import tip_cbf_rows
 from lapctl.vpc.lean import QpBuilder
 from lapctl.vpc.params import params_for
@@ -139,8 +139,9 @@ class Planner:
     previous plan ``U`` (nu,) (warm start and linearization), the residual mean ``mu_prev``
     (Np, 2) of the last horizon, the priority rule's and the target hold's hysteresis.
 
-    ``preset`` the name of the preset to start with; ``over_budget(solve_cpu_us)`` judges the solve time; ``counters`` (shared) gets
-    ``solve_failed``, ``slack_used``, ``tip_slack_used``, ``tip_priority_cycles``.
+    ``preset`` the name of the preset to start with; ``over_budget(solve_cpu_us)`` judges the
+    solve time; ``counters`` (shared) gets ``solve_failed``, ``slack_used``, ``tip_slack_used``,
+    ``tip_priority_cycles``; ``trocar_adapts``: the trocar point adapts (robot.trocar.adapt).
     """
 
     def __init__(
@@ -161,7 +162,6 @@ class Planner:
         self.c_px = np.asarray(cfg.fov_center_px, dtype=float)
         #: Makes the QP builder of a preset's parameters.
         self.make_builder: Callable[[VpcParams], Builder] = QpBuilder
-        self.lean = True  # (until the reference builder moves out)
         self.set_preset(preset)
         self.reset()
 
@@ -337,7 +337,7 @@ class Planner:
                             "total": (time.perf_counter_ns() - t0_ns) / 1e3}
             return out
 
-        qp = self.builder.build(x) if self.lean else build_qp(p, x)
+        qp = self.builder.build(x)
         t3 = time.perf_counter_ns()
         c3 = time.thread_time_ns()
         sol = self.ws.solve(qp)

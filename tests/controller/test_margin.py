@@ -11,10 +11,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lapctl.bench.reference import build_qp
 from lapctl.config import LapctlConfig
 from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
 from lapctl.gp.propagate import lambda_max_2x2
-from lapctl.vpc import build_qp, get_preset
+from lapctl.vpc import get_preset
 from lapctl.vpc.params import params_for
 from lapctl.vpc.problem import VpcInputs
 from tests.controller.test_two_tips import two_tip_cfg

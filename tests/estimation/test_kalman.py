@@ -7,6 +7,7 @@ import itertools
 
 import numpy as np
 
+from lapctl.bench.reference import FilterpyPointFilter
 from lapctl.estimation import ImagePointFilter
 
 F_PX = 1050.0  # focal length of the default camera [px]; the filter works in f-units
@@ -134,11 +135,11 @@ def test_latency_update_equals_rolled_back_measurement_model() -> None:
     # One update written out: z + sum(disp since capture) = [I, -lag I] x + noise.
     kf = _filter()
     kf.initialize(np.array([0.01, -0.02]), 0.0)
-    kf.kf.x = np.array([0.01, -0.02, 0.05, -0.03])
+    kf.x = np.array([0.01, -0.02, 0.05, -0.03])
     disps = [np.array([0.001, 0.0005]), np.array([0.002, -0.001]), np.array([-0.0005, 0.0])]
     for i, d in enumerate(disps, start=1):
         kf.predict(i * DT_S, d)
-    x, P = kf.kf.x.copy(), kf.kf.P.copy()
+    x, P = kf.x.copy(), kf.P.copy()
     capture_s = 1 * DT_S  # the 2nd and 3rd displacements happened after capture
     lag = 2 * DT_S
     z = np.array([0.013, -0.021])
@@ -148,16 +149,16 @@ def test_latency_update_equals_rolled_back_measurement_model() -> None:
     K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
     x_expected = x + K @ y
     kf.update(z, capture_s)
-    np.testing.assert_allclose(kf.kf.x, x_expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(kf.x, x_expected, rtol=1e-12, atol=1e-15)
     assert kf.last_update_s == 3 * DT_S
     # A larger per-frame variance gives a smaller correction.
     kf2 = _filter()
     kf2.initialize(np.array([0.01, -0.02]), 0.0)
-    kf2.kf.x = np.array([0.01, -0.02, 0.05, -0.03])
+    kf2.x = np.array([0.01, -0.02, 0.05, -0.03])
     for i, d in enumerate(disps, start=1):
         kf2.predict(i * DT_S, d)
     kf2.update(z, capture_s, meas_var=100.0 * R[0, 0])
-    assert np.linalg.norm(kf2.kf.x - x) < 0.5 * np.linalg.norm(kf.kf.x - x)
+    assert np.linalg.norm(kf2.x - x) < 0.5 * np.linalg.norm(kf.x - x)
 
 
 def test_missing_frames_coast_and_covariance_grows() -> None:
@@ -203,7 +204,7 @@ def test_reset_and_reinitialize() -> None:
     np.testing.assert_array_equal(kf.s, z)
     np.testing.assert_array_equal(kf.s_dot, [0.0, 0.0])
     mv, vv = (MEAS_STD_PX / F_PX) ** 2, (100.0 / F_PX) ** 2
-    np.testing.assert_allclose(np.diag(kf.kf.P), [mv, mv, vv, vv], rtol=1e-15)
+    np.testing.assert_allclose(np.diag(kf.P), [mv, mv, vv, vv], rtol=1e-15)
     np.testing.assert_allclose(kf.position_cov, np.diag([mv, mv]), rtol=1e-15)
     kf.predict(0.2, np.array([0.001, 0.0]))
     kf.reset()
@@ -219,8 +220,7 @@ def test_closed_form_step_equals_filterpy() -> None:
     """The closed-form step (kron(P2, I2) covariance) against filterpy's generic algebra, with
     jittered periods, latency-compensated updates and a per-update measurement variance."""
     rng = np.random.default_rng(16)
-    lean, ref = _filter(), ImagePointFilter(MEAS_STD_PX / F_PX, 400.0 / F_PX, 100.0 / F_PX,
-                                            closed_form=False)
+    lean, ref = _filter(), FilterpyPointFilter(MEAS_STD_PX / F_PX, 400.0 / F_PX, 100.0 / F_PX)
     for k in range(600):
         t = k * DT_S + rng.uniform(0.0, 0.002)
         u = rng.normal(0.0, 1e-3, 2)
@@ -231,26 +231,41 @@ def test_closed_form_step_equals_filterpy() -> None:
             mv = None if k % 2 else 1e-5
             lean.update(z, cap, mv)
             ref.update(z, cap, mv)
-        np.testing.assert_allclose(lean.kf.x, ref.kf.x, rtol=1e-11, atol=1e-15)
-        np.testing.assert_allclose(lean.kf.P, ref.kf.P, rtol=1e-11, atol=1e-18)
-    assert lean._isotropic()
+        np.testing.assert_allclose(lean.x, ref.x, rtol=1e-11, atol=1e-15)
+        np.testing.assert_allclose(lean.P, ref.P, rtol=1e-11, atol=1e-18)
+    _assert_kron(lean.P)
+    _assert_kron(ref.P, exact=False)
 
 
-def test_closed_form_falls_back_to_filterpy_for_a_general_covariance() -> None:
-    """A covariance that is not kron(P2, I2) (set from outside) is stepped by filterpy."""
-    a, b = _filter(), ImagePointFilter(MEAS_STD_PX / F_PX, 400.0 / F_PX, 100.0 / F_PX,
-                                       closed_form=False)
-    for f in (a, b):
-        f.initialize(np.array([0.01, 0.02]), 0.0)
-        f.kf.P[0, 1] = f.kf.P[1, 0] = 1e-7  # correlated axes
-    assert not a._isotropic()
-    for k in range(1, 40):
-        for f in (a, b):
-            f.predict(k * DT_S, np.array([1e-4, -2e-4]))
+def _assert_kron(P: np.ndarray, exact: bool = True) -> None:
+    """``P`` (4, 4) is ``kron(P2, I2)``: both axes the same 2x2 block, no cross terms."""
+    K = np.kron(P[np.ix_([0, 2], [0, 2])], np.eye(2))  # state [s_x, s_y, v_x, v_y]
+    if exact:
+        np.testing.assert_array_equal(P, K)
+    else:
+        np.testing.assert_allclose(P, K, rtol=1e-11, atol=1e-18)
+
+
+def test_the_covariance_keeps_the_kron_form_the_closed_form_assumes() -> None:
+    """Every step the controller runs (predict with jittered periods, camera updates with a
+    latency, kinematic updates with their own variance and no camera roll-back, a track started
+    at a given variance) keeps ``P = kron(P2, I2)`` exactly: the closed form needs no generic
+    path. The same steps by filterpy's generic algebra agree."""
+    rng = np.random.default_rng(5)
+    for ref in (False, True):
+        make = FilterpyPointFilter if ref else ImagePointFilter
+        f = make(MEAS_STD_PX / F_PX, 400.0 / F_PX, 100.0 / F_PX)
+        f.initialize(np.array([0.02, -0.01]), 0.0, pos_var=3e-6)
+        _assert_kron(f.P)
+        for k in range(1, 300):
+            t = k * DT_S + rng.uniform(0.0, 0.003)
+            f.predict(t, rng.normal(0.0, 1e-3, 2))
             if k % 3 == 0:
-                f.update(np.array([0.012, 0.018]), k * DT_S - 0.03)
-    np.testing.assert_array_equal(a.kf.x, b.kf.x)
-    np.testing.assert_array_equal(a.kf.P, b.kf.P)
+                f.update(rng.normal(0.0, 0.1, 2), t - rng.uniform(0.0, 0.06))
+            if k % 7 == 0:
+                f.update(rng.normal(0.0, 0.1, 2), t - 0.02, 2e-6, camera_compensated=True)
+            _assert_kron(f.P, exact=not ref)
+        assert np.all(np.linalg.eigvalsh(f.P) > 0.0)
 
 
 def test_position_at_rolls_back_the_camera_and_the_instrument() -> None:
@@ -258,7 +273,7 @@ def test_position_at_rolls_back_the_camera_and_the_instrument() -> None:
     # at an earlier capture is the estimate minus the displacements since and v times the time.
     kf = _filter()
     kf.initialize(np.array([0.1, -0.05]), 1.0)
-    kf.kf.x[2:] = [0.02, -0.01]  # own velocity [f-units/s]
+    kf.x[2:] = [0.02, -0.01]  # own velocity [f-units/s]
     d = np.array([0.001, 0.0005])
     for k in range(1, 9):
         kf.predict(1.0 + 0.01 * k, d)

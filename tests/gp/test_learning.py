@@ -98,6 +98,7 @@ def test_bounded_mean_numbers() -> None:
 def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     # A GP taught nonsense (residuals of 50 f-units/s): the controller's prediction departs from
     # VisionSafe's by at most mean_max_ratio |J u| per step, and it stays in its limits.
+    from lapctl.bench.reference import use_reference
     from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
     from lapctl.eval.runner import lockstep_config
     from tests.vpc.problems import default_cfg
@@ -111,7 +112,7 @@ def test_controller_uses_at_most_the_bounded_mean(kernel_path: str) -> None:
     # The spy sits on the bounded_mean the GP step calls on the numpy path (in place); the
     # lean path (lean QP build and filter, and the compiled GP kernel when kernel_path is
     # "compiled") must give the same cycle, checked at the end.
-    ctl.set_lean(False)
+    use_reference(ctl)  # build_qp and filterpy (lapctl.bench.reference)
     lean = Controller(cfg, strategy="visionsafe_enhanced", gp_offline=(Zo, np.full((40, 2), 50.0)))
     assert ctl.gp.n_inputs == names
     import lapctl.gp.horizon as gh

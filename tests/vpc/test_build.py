@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lapctl.vpc import VpcInputs, build_qp, make_workspace
+from lapctl.bench.reference import build_qp
+from lapctl.vpc import VpcInputs, make_workspace
 from lapctl.vpc.constraints import polygon_normals
 from lapctl.vpc.prediction import blocking_counts, predict_free, predicted_points
 from tests.vpc.problems import default_cfg, make_inputs, make_params, random_inputs

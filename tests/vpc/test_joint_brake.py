@@ -13,9 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from lapctl.bench.reference import build_qp
 from lapctl.config import LapctlConfig, load_config
 from lapctl.eval.runner import lockstep_config
-from lapctl.vpc import VpcInputs, build_qp, make_workspace
+from lapctl.vpc import VpcInputs, make_workspace
 from lapctl.vpc import constraints as cons
 from lapctl.vpc.lean import QpBuilder
 from tests.vpc.problems import make_inputs, make_params

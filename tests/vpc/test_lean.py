@@ -9,8 +9,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from lapctl.bench.reference import build_qp
 from lapctl.controller.controller import Controller
-from lapctl.vpc import QP, build_qp, make_workspace
+from lapctl.vpc import QP, make_workspace
 from lapctl.vpc.lean import QpBuilder
 from tests.accel.paths import kernel_path  # noqa: F401  (every test on both kernel paths)
 from tests.vpc.problems import default_cfg, make_params, no_trocar_cfg, random_inputs
@@ -117,13 +118,13 @@ def test_controller_builds_the_reference_qp() -> None:
     cap = _Capture()
     ctl.ws = cap  # type: ignore[assignment]
     seen: list[problem.VpcInputs] = []
-    orig = ctl.builder.build
+    orig = ctl.planner.builder.build
 
     def build(x: problem.VpcInputs) -> QP:
         seen.append(x)
         return orig(x)
 
-    ctl.builder.build = build  # type: ignore[method-assign]
+    ctl.planner.builder.build = build  # type: ignore[method-assign]
     from lapctl.bench.scene import CircleScene, SceneLoop
 
     loop = SceneLoop(cfg, ctl, CircleScene(cfg, seed=3))

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lapctl.vpc import build_qp, make_workspace
+from lapctl.bench.reference import build_qp
+from lapctl.vpc import make_workspace
 from lapctl.vpc.prediction import blocking_counts, joint_map
 from lapctl.vpc.rcm import RCM_APOTHEM, RCM_NORMALS, rcm_steps
 from tests.vpc.problems import default_cfg, make_inputs, make_params, rcm_model_at

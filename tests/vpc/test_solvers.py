@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lapctl.vpc import PRESETS, build_qp, make_workspace
+from lapctl.bench.reference import build_qp
+from lapctl.vpc import PRESETS, make_workspace
 from tests.vpc.problems import default_cfg, make_params, random_inputs
 
 REFERENCES = ["quadprog", "clarabel"]

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lapctl.bench.reference import build_qp
 from lapctl.config import LapctlConfig
-from lapctl.vpc import TipInputs, VpcInputs, build_qp, make_workspace
+from lapctl.vpc import TipInputs, VpcInputs, make_workspace
 from lapctl.vpc.build import structure
 from lapctl.vpc.constraints import shrunk_radius, tip_cbf_rows
 from lapctl.vpc.prediction import input_map, predict_free, predicted_points
