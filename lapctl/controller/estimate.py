@@ -60,9 +60,10 @@ class ViewState:
 
     ``s0`` (2,) [f-units]; ``drift`` (2,) the point's own image velocity ``s_dot_inst``
     [f-units/s]; ``Sigma0`` (2, 2) its position covariance [f-units^2]; ``J`` (2, n) its image
-    Jacobian ``J_s`` [f-units/rad]; ``depth_m`` along the optical axis; ``fresh`` when it rests
-    on recent camera measurements only. Virtual mode: ``tips`` the tips' states per slot (None:
-    no track), ``tip_J`` each live tip's ``J_s`` (2, n), and the per-tip outputs in px.
+    Jacobian ``J_s = L_s J_r / f`` (EQ4) [f-units/rad]; ``depth_m`` along the optical axis;
+    ``fresh`` when it rests on recent camera measurements only. Virtual mode: ``tips`` the
+    tips' states per slot (None: no track), ``tip_J`` each live tip's ``J_s`` (2, n), and the
+    per-tip outputs in px.
     """
 
     s0: Array

@@ -283,8 +283,9 @@ class Planner:
             sig_min = min(sig_min, float(sig[-1]))
             ends[st.id] = sb[-1]
             out.append(TipInputs(st.s.copy(), Jj, st.s_dot.copy(), sb, sig))
-        # Priority rule: tips farther apart than (a share of) the view's diameter cannot both
-        # stay inside; only the priority tip keeps its barrier (the others' rows go inert).
+        # Priority rule: tips farther apart than (a share of) the view's diameter 2 rho (the
+        # radius shrunk by the GP's std as in EQhs) cannot both stay inside; only the priority
+        # tip keeps its barrier (the others' rows go inert).
         rho = p.r_fov - (p.beta * sig_min if var is not None and np.isfinite(sig_min) else 0.0)
         rho = max(rho - p.tip_margin, p.rho_min_fraction * p.r_fov)
         prio = self._priority_id(tips)
@@ -404,7 +405,7 @@ class Planner:
         S0 = predict_free(x.s0, x.drift, mu, p.dt_s)
         r_in = p.r_comfort
         if self.preset.gp:
-            # Keep the margins of the enhanced preset satisfied by the zero input too.
+            # Keep the margins of the enhanced preset (EQhs, EQcc_state) satisfied by zero too.
             r_in = min(r_in, float(np.min(p.r_fov - max(p.beta, p.kappa_s) * x.sigma[1:])))
         inside = float(np.max(np.sum(S0 * S0, axis=1))) <= r_in * r_in
         if not (inside and float(x.s0 @ x.s0) <= p.r_comfort**2):
