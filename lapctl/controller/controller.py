@@ -240,11 +240,10 @@ class Controller:
         )
         plan = self.planner.solve(x, h, t0, t1)
         self._u_commanded = plan.qd.copy() if plan.status is CycleStatus.OK else plan.qd
-        tips = ({"tips_px": view.tips_px, "tips_fresh": view.tips_fresh,
-                 "tips_sigma_px": view.tips_sigma_px} if est.virtual else {})
         return CycleOutput(
-            **vars(plan), **self.trocar.outputs(rc), **tips,  # type: ignore[arg-type]
-            vp_fresh=view.fresh, rcm_error_m=rc.error_m, rcm_gap_m=rc.gap_m,
+            **vars(plan), **self.trocar.outputs(rc), vp_fresh=view.fresh,
+            tips_px=view.tips_px, tips_fresh=view.tips_fresh, tips_sigma_px=view.tips_sigma_px,
+            rcm_error_m=rc.error_m, rcm_gap_m=rc.gap_m,
         )
 
     # ------------------------------------------------------------------ queries

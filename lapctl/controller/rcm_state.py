@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -122,10 +123,10 @@ class RcmTrack:
             d -= dp - (st.axis @ dp) * st.axis
         return float(np.sqrt(d @ d))
 
-    def outputs(self, rc: RcmCycle) -> dict[str, object]:
+    def outputs(self, rc: RcmCycle) -> dict[str, Any]:
         """The cycle output's trocar fields: the adapted point (base [m], (3,)) and the
         linearization the safety filter checks (``e`` (3,) [m], ``J_e`` (3, n), ``|p_t - p_c|``)."""
-        out: dict[str, object] = {}
+        out: dict[str, Any] = {}
         if self.adapter is not None:
             out["trocar_in_base_m"] = self.adapter.p_hat
         st = rc.state
