@@ -83,11 +83,20 @@ def test_read_joint_state_by_name_and_tips_in_base(lab: Lab, profile: str) -> No
     fake._step(10_000, fake.t + 0.01)  # type: ignore[attr-defined]  # one more, here
     last: dict[str, bytes] = {}
 
-    def both() -> bool:
-        last.update(a.read())
-        return {"in/joint_state", "in/instruments"} <= set(last)
+    want_inst = {p.tool_id: p.p_base for p in fake.psms}  # type: ignore[attr-defined]
 
-    assert wait_until(both, EVENTUALLY_S)
+    def final() -> bool:
+        # Under load a sample from before the last step can still arrive after the drain
+        # above: read until the last step's samples are the newest on both channels.
+        last.update(a.read())
+        if not {"in/joint_state", "in/instruments"} <= set(last):
+            return False
+        q = decode_joint_state(last["in/joint_state"], lim).body.q_rad
+        tips = decode_instruments(last["in/instruments"], lim).body.tips
+        return bool(np.allclose(q, fake.q_m, atol=1e-12)) and set(tips) == set(want_inst) and all(  # type: ignore[attr-defined]
+            np.allclose(tips[k], v, atol=1e-12) for k, v in want_inst.items())
+
+    assert wait_until(final, EVENTUALLY_S), "the last step's joint state and tips never read"
     js = decode_joint_state(last["in/joint_state"], lim)
     np.testing.assert_allclose(js.body.q_rad, fake.q_m, atol=1e-12)  # type: ignore[attr-defined]
     inst = decode_instruments(last["in/instruments"], lim)
