@@ -47,6 +47,8 @@ EVALS = (
 #: docs/img files this script does not make, and why.
 KEPT = {
     "issue14-": "issue 14's figures, made with that session's configs (docs/results.md)",
+    "architecture": "the architecture picture, rendered from its Mermaid source by mermaid-cli "
+                    "(docs/architecture.md says how; tests/docs checks it matches the source)",
 }
 RCM = "rcm-paper-sim.png"
 
