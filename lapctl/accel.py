@@ -444,6 +444,481 @@ def qp_build(
             hi[r] *= inv_fixed[r]
 
 
+# ----------------------------------------------------------------------------- actuator model
+# The learned actuator of lapctl.gp.actuator (issue 27): the per-cycle statistics and the lag
+# state's filter, the refit, and the prediction / inverse along a horizon. Each is the numpy
+# code of ActuatorModel / _DeadBandLag in loops, in the same order of operations where numpy's
+# is defined (elementwise, cumsum, sum): the statistics and the refit are bit-equal, the
+# prediction equal to rounding (numpy's matmul and einsum sum in an order of their own).
+
+
+@_jit
+def _sign(x: float) -> float:
+    """``np.sign`` of a float."""
+    if x > 0.0:
+        return 1.0
+    if x < 0.0:
+        return -1.0
+    return 0.0 if x == 0.0 else x
+
+
+@_jit
+def _npmax(a: float, b: float) -> float:
+    """``np.maximum`` of two floats (NaN propagates)."""
+    return a if (a >= b or a != a) else b
+
+
+@_jit
+def _npmin(a: float, b: float) -> float:
+    """``np.minimum`` of two floats (NaN propagates)."""
+    return a if (a <= b or a != a) else b
+
+
+@_jit
+def _pairwise_block(x: Array, lo: int, n: int) -> float:
+    """numpy's pairwise summation of ``x[lo:lo + n]`` for ``n <= 128`` (one block: sequential
+    below 8, else 8 accumulators)."""
+    if n < 8:
+        s = 0.0
+        for i in range(lo, lo + n):
+            s += x[i]
+        return s
+    r0, r1, r2, r3 = x[lo], x[lo + 1], x[lo + 2], x[lo + 3]
+    r4, r5, r6, r7 = x[lo + 4], x[lo + 5], x[lo + 6], x[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        k = lo + i
+        r0 += x[k]
+        r1 += x[k + 1]
+        r2 += x[k + 2]
+        r3 += x[k + 3]
+        r4 += x[k + 4]
+        r5 += x[k + 5]
+        r6 += x[k + 6]
+        r7 += x[k + 7]
+        i += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        s += x[lo + i]
+        i += 1
+    return s
+
+
+@_jit
+def _pairwise_0(x: Array, lo: int, n: int) -> float:
+    """One block of :func:`_pairwise_sum`; above 128 (beyond its depth) a sequential sum."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n)
+    s = 0.0
+    for i in range(lo, lo + n):
+        s += x[i]
+    return s
+
+
+@_jit
+def _pairwise_1(x: Array, lo: int, n: int) -> float:
+    """A level of :func:`_pairwise_sum`."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pairwise_0(x, lo, h) + _pairwise_0(x, lo + h, n - h)
+
+
+@_jit
+def _pairwise_2(x: Array, lo: int, n: int) -> float:
+    """A level of :func:`_pairwise_sum`."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pairwise_1(x, lo, h) + _pairwise_1(x, lo + h, n - h)
+
+
+@_jit
+def _pairwise_3(x: Array, lo: int, n: int) -> float:
+    """A level of :func:`_pairwise_sum`."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pairwise_2(x, lo, h) + _pairwise_2(x, lo + h, n - h)
+
+
+@_jit
+def _pairwise_sum(x: Array, lo: int, n: int) -> float:
+    """``np.sum`` of ``x[lo:lo + n]`` (1-D, contiguous) in numpy's own order, bit-equal up to
+    ``n`` of about 2000 (blocks of up to 128, halves at a multiple of 8 above; the levels are
+    written out: numba's disk cache does not hold a recursive kernel)."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n)
+    h = n // 2
+    h -= h % 8
+    return _pairwise_3(x, lo, h) + _pairwise_3(x, lo + h, n - h)
+
+
+@_jit
+def _decay_outer3(O: Array, j: int, k: int, p0: float, p1: float, p2: float,
+                  decay: float) -> None:
+    """``O[j, k] = O[j, k] * decay + p p^T`` for ``p = (p0, p1, p2)``."""
+    O[j, k, 0, 0] = O[j, k, 0, 0] * decay + p0 * p0
+    O[j, k, 0, 1] = O[j, k, 0, 1] * decay + p0 * p1
+    O[j, k, 0, 2] = O[j, k, 0, 2] * decay + p0 * p2
+    O[j, k, 1, 0] = O[j, k, 1, 0] * decay + p1 * p0
+    O[j, k, 1, 1] = O[j, k, 1, 1] * decay + p1 * p1
+    O[j, k, 1, 2] = O[j, k, 1, 2] * decay + p1 * p2
+    O[j, k, 2, 0] = O[j, k, 2, 0] * decay + p2 * p0
+    O[j, k, 2, 1] = O[j, k, 2, 1] * decay + p2 * p1
+    O[j, k, 2, 2] = O[j, k, 2, 2] * decay + p2 * p2
+
+
+@_jit
+def actuator_update(q: Array, qd: Array, has_qd: bool, u: Array, learn: bool, first: bool,
+                    a: Array, gain: Array, c: Array, conf: Array, R: Array, w_var: float,
+                    counts: Array, zf: Array, oe: Array, a_grid: Array, zt: Array, oet: Array,
+                    decay: float, res: float, n_fine: int, x: Array, P: Array) -> bool:
+    """``ActuatorModel._learn``'s statistics (when ``learn``) and ``_filter`` (the lag state
+    ``x``, ``P`` (n,) in place; ``first``: from the measurement), bit-equal. False, and
+    nothing changed, when ``q``, ``u`` or (``has_qd``) ``qd`` (n,) holds a non-finite value.
+    ``counts`` (n, B), ``zf`` (n, B, 2), ``oe`` (n, B, 3, 3), ``zt`` (n, A, 2), ``oet``
+    (n, A, 3, 3) for the B bins and the A poles ``a_grid``; ``w_var`` the process noise."""
+    n = u.shape[0]
+    for j in range(n):
+        if not (math.isfinite(q[j]) and math.isfinite(u[j])):
+            return False
+        if has_qd and not math.isfinite(qd[j]):
+            return False
+    if learn:
+        nb = counts.shape[1]
+        na = a_grid.shape[0]
+        for j in range(n):
+            uj = u[j]
+            s = _sign(uj)
+            v = abs(uj) / res
+            b = n_fine if v >= n_fine else int(v)
+            for k in range(nb):
+                counts[j, k] *= decay
+            counts[j, b] += 1.0
+            # Dead band: each bin's lag-filtered commands; their suffix sums are each split's.
+            aj = a[j]
+            for k in range(nb):
+                zf[j, k, 0] *= aj
+                zf[j, k, 1] *= aj
+            zf[j, b, 0] += (1.0 - aj) * uj
+            zf[j, b, 1] += (1.0 - aj) * s
+            y = qd[j]
+            p0 = 0.0
+            p1 = 0.0
+            for k in range(nb - 1, -1, -1):
+                p0 += zf[j, k, 0]
+                p1 += zf[j, k, 1]
+                _decay_outer3(oe, j, k, p0, p1, y, decay)
+            # Pole: u' and s' at the current dead band through each candidate lag.
+            out = 1.0 if abs(uj) > c[j] else 0.0
+            f0 = uj * out
+            f1 = s * out
+            for t in range(na):
+                at = a_grid[t]
+                zt[j, t, 0] = zt[j, t, 0] * at + (1.0 - at) * f0
+                zt[j, t, 1] = zt[j, t, 1] * at + (1.0 - at) * f1
+                _decay_outer3(oet, j, t, zt[j, t, 0], zt[j, t, 1], y, decay)
+    for j in range(n):
+        if first:
+            x[j] = qd[j] if has_qd else 0.0
+            P[j] = R[j]
+            continue
+        uj = u[j]
+        f = gain[j] * _sign(uj) * _npmax(abs(uj) - c[j], 0.0)
+        aj = a[j]
+        xp = aj * x[j] + (1.0 - aj) * f
+        Pp = aj * aj * P[j] + w_var
+        if not has_qd:
+            x[j] = xp
+            P[j] = Pp
+            continue
+        K = Pp / (Pp + R[j])
+        K = 1.0 - conf[j] * (1.0 - K)
+        x[j] = xp + K * (qd[j] - xp)
+        P[j] = (1.0 - K) * Pp
+    return True
+
+
+@_jit
+def _fit2_row(O: Array, j: int, dg: float, dc: float, out: Array) -> None:
+    """``ActuatorModel._fit2`` of every ``O[j, k]`` (K, 3, 3) into ``out[k]`` (6,):
+    ``(beta1, beta2, rss, i11, i12, i22)``."""
+    for k in range(O.shape[1]):
+        o00, o01, o02 = O[j, k, 0, 0], O[j, k, 0, 1], O[j, k, 0, 2]
+        o11, o12, o22 = O[j, k, 1, 1], O[j, k, 1, 2], O[j, k, 2, 2]
+        g11 = o00 + dg
+        g12 = o01
+        g22 = o11 + dc
+        r1 = o02 + dg
+        r2 = o12
+        det = g11 * g22 - g12 * g12
+        if not abs(det) > 1e-300:
+            det = 1e-300
+        be1 = (g22 * r1 - g12 * r2) / det
+        be2 = (g11 * r2 - g12 * r1) / det
+        rss = (o22 - 2.0 * (be1 * o02 + be2 * o12) + be1 * be1 * o00 + be2 * be2 * o11
+               + 2.0 * be1 * be2 * o01)
+        if not (math.isfinite(rss) and math.isfinite(be1) and math.isfinite(be2)):
+            rss = math.inf
+        out[k, 0] = be1
+        out[k, 1] = be2
+        out[k, 2] = rss
+        out[k, 3] = g22 / det
+        out[k, 4] = -g12 / det
+        out[k, 5] = g11 / det
+
+
+@_jit
+def _argmin_col(a: Array, m: int, col: int) -> int:
+    """``np.argmin(a[:m, col])``: the first least (no NaN in ``a``)."""
+    best = a[0, col]
+    k = 0
+    for i in range(1, m):
+        if a[i, col] < best:
+            best = a[i, col]
+            k = i
+    return k
+
+
+@_jit
+def actuator_refit(oe: Array, oet: Array, counts: Array, a_grid: Array, dg: float, dc: float,
+                   res: float, n_fine: int, dead_band_max: float, a_max: float, half: float,
+                   max_gain_rel_std: float, a_out: Array, gain_out: Array, c_out: Array,
+                   cov_out: Array, conf_out: Array, R_out: Array, noise_out: Array) -> None:
+    """``ActuatorModel._refit``, bit-equal: per joint the dead band and gain (best split, then
+    the first edge at or above its dead band), the pole (least residual over ``a_grid``,
+    refined by the parabola), the (a, g, c) covariance (n, 3, 3), the confidence (``half``:
+    half of ``confident_samples``), the filter's ``R`` and the noise variance (n,)."""
+    n, nb = counts.shape
+    na = a_grid.shape[0]
+    fit = np.empty((max(nb, na), 6))
+    for j in range(n):
+        _fit2_row(oe, j, dg, dc, fit)
+        e = _argmin_col(fit, nb, 2)
+        c1 = -fit[e, 1] / fit[e, 0]
+        if not math.isfinite(c1):
+            c1 = 0.0
+        v = np.ceil(c1 / res - 1e-9)
+        if v < 0.0:
+            e = 0
+        elif v > n_fine:
+            e = n_fine
+        else:
+            e = int(v)
+        b1, b2, rss, i11, i12, i22 = fit[e, 0], fit[e, 1], fit[e, 2], fit[e, 3], fit[e, 4], fit[e, 5]
+        n_all = _pairwise_sum(counts[j], 0, nb)
+        s2 = _npmax(rss, 0.0) / _npmax(n_all - 3.0, 1.0)
+        good = math.isfinite(b1) and math.isfinite(b2) and b1 > 1e-6 and n_all > 3.0
+        b1s = b1 if good else 1.0
+        gain = b1s
+        cc = _npmin(_npmax(-b2 / b1s, 0.0), dead_band_max) if good else 0.0
+        cb00, cb01, cb10, cb11 = s2 * i11, s2 * i12, s2 * i12, s2 * i22
+        # The pole: the least residual, refined by the parabola through its neighbours.
+        _fit2_row(oet, j, dg, dc, fit)
+        m = _argmin_col(fit, na, 2)
+        lo = max(m - 1, 0)
+        hi = min(m + 1, na - 1)
+        x0, x1, x2 = a_grid[lo], a_grid[m], a_grid[hi]
+        y0, y1, y2 = fit[lo, 2], fit[m, 2], fit[hi, 2]
+        interior = m > 0 and m < na - 1 and math.isfinite(y0) and math.isfinite(y2)
+        s01 = (y1 - y0) / (x1 - x0)
+        Pc = ((y2 - y1) / (x2 - x1) - s01) / (x2 - x0)
+        Qc = s01 - Pc * (x0 + x1)
+        vert = -Qc / (2.0 * Pc)
+        curv = 2.0 * Pc
+        ok_v = interior and math.isfinite(vert) and curv > 0.0
+        av = _npmin(_npmax(vert, x0), x2) if ok_v else x1
+        av = _npmin(_npmax(av, 0.0), a_max)
+        var_a = 2.0 * s2 / curv if ok_v else (x2 - x0) * (x2 - x0)
+        if not good:
+            av = 0.0
+        # (g, c) from (beta1, beta2) by the delta method: Jd cov_b Jd^T, Jd = [[1, 0], [j10, j11]].
+        j10 = b2 / (b1s * b1s)
+        j11 = -1.0 / b1s
+        t00 = 1.0 * cb00 + 0.0 * cb10
+        t01 = 1.0 * cb01 + 0.0 * cb11
+        t10 = j10 * cb00 + j11 * cb10
+        t11 = j10 * cb01 + j11 * cb11
+        c11 = t10 * j10 + t11 * j11
+        if good:
+            cov_out[j, 0, 0] = var_a
+            cov_out[j, 0, 1] = 0.0
+            cov_out[j, 0, 2] = 0.0
+            cov_out[j, 1, 0] = 0.0
+            cov_out[j, 1, 1] = t00 * 1.0 + t01 * 0.0
+            cov_out[j, 1, 2] = t00 * j10 + t01 * j11
+            cov_out[j, 2, 0] = 0.0
+            cov_out[j, 2, 1] = t10 * 1.0 + t11 * 0.0
+            cov_out[j, 2, 2] = c11
+        else:
+            for r in range(3):
+                for s in range(3):
+                    cov_out[j, r, s] = 0.0
+        # Confidence: samples outside the dead band (above the first bin), the gain's error.
+        act = 0.0
+        for k in range(nb - 1, max(e, 1) - 1, -1):
+            act += counts[j, k]
+        ramp = _npmin(_npmax((act - half) / half, 0.0), 1.0)
+        g11 = t00 * 1.0 + t01 * 0.0
+        g_rel = math.sqrt(_npmax(g11, 0.0)) / _npmax(gain, 1e-9)
+        a_out[j] = av
+        gain_out[j] = gain if good else 1.0
+        c_out[j] = cc
+        conf_out[j] = ramp if (good and g_rel <= max_gain_rel_std) else 0.0
+        R_out[j] = _npmax(s2, 1e-12)
+        noise_out[j] = s2
+
+
+@_jit
+def actuator_commands(V: Array, u_prev: Array, conf: Array, a: Array, gain: Array, c: Array,
+                      inverse_min: float, max_correction: float, qd_max: Array, dqd_max: Array,
+                      x0: Array, U: Array) -> None:
+    """``_DeadBandLag._commands``: ``U`` (Np, n) for the plan ``V`` (Np, n) from the state
+    ``x0`` and the last command ``u_prev`` (n,), ``a`` the pole at the plan's step. Bit-equal."""
+    Np, n = V.shape
+    for j in range(n):
+        aj = a[j]
+        g = _npmax(gain[j], 1e-6)
+        cj = c[j]
+        for i in range(Np):
+            t = V[min(i + 1, Np - 1), j]
+            xs = x0[j] if i == 0 else V[min(i, Np - 1), j]
+            F = (t - aj * xs) / (1.0 - aj)
+            absf = abs(F)
+            u = _sign(F) * (cj + absf / g)
+            if inverse_min > 0.0 and not absf >= inverse_min:
+                u = F * ((cj + inverse_min / g) / inverse_min)
+            vij = V[i, j]
+            u = vij + conf[j] * (u - vij)
+            u = _npmin(_npmax(u, vij - max_correction), vij + max_correction)
+            U[i, j] = _npmin(_npmax(u, -qd_max[j]), qd_max[j])
+    bind = False
+    for i in range(Np):
+        for j in range(n):
+            prev = u_prev[j] if i == 0 else U[i - 1, j]
+            if abs(U[i, j] - prev) > dqd_max[j]:
+                bind = True
+    if bind:  # sequential only where it binds (as numpy: then on every joint)
+        for j in range(n):
+            last = u_prev[j]
+            for i in range(Np):
+                U[i, j] = _npmin(_npmax(U[i, j], last - dqd_max[j]), last + dqd_max[j])
+                last = U[i, j]
+    for j in range(n):
+        if conf[j] <= 0.0:
+            for i in range(Np):
+                U[i, j] = V[i, j]
+
+
+@_jit
+def actuator_roll(U: Array, x0: Array, px: Array, conf: Array, gain: Array, c: Array,
+                  w: Array, h: Array, H: Array, has_cov: bool, cov: Array, w_lo: Array,
+                  h_lo: Array, H_lo: Array, w_hi: Array, h_hi: Array, H_hi: Array, span: Array,
+                  Zs: Array, alpha: Array, Kinv: Array, inv_ls: Array, sf2: float,
+                  gp_low: float, max_correction: float, M: Array, var: Array) -> None:
+    """``_DeadBandLag.predict`` with its maps (``w`` (n,), ``h`` (n, Np), ``H`` (n, Np, Np) and
+    the same at ``a -/+ da``, ``span`` (n,)): the executed velocity ``M`` and its variance
+    ``var`` (Np, n) of the commands ``U`` (Np, n): the lag state's (``px``), the parameters'
+    (``has_cov``: ``cov`` (n, 3, 3)) and the bounded GP's (``alpha`` (n, N) empty: none; its
+    scaled data ``Zs`` (n, N, 2), ``Kinv`` (n, N, N)), blended by ``conf``. Equal to rounding."""
+    Np, n = U.shape
+    N = alpha.shape[1]
+    f = np.empty(Np)
+    dz = np.empty(Np)
+    f2 = np.empty(Np)
+    dfc = np.empty(Np)
+    ks = np.empty(N)
+    kv = np.empty(N)
+    for j in range(n):
+        g = gain[j]
+        cj = c[j]
+        wj = w[j]
+        for i in range(Np):
+            uij = U[i, j]
+            s = _sign(uij)
+            au = abs(uij)
+            f[i] = g * s * _npmax(au - cj, 0.0)
+            dz[i] = s * _npmax(au - cj, 0.0)
+            f2[i] = g * dz[i]
+            dfc[i] = -g * s * (1.0 if au > cj else 0.0)
+        for i in range(Np):
+            acc = 0.0
+            for k in range(Np):
+                acc += H[j, i, k] * f[k]
+            xi = h[j, i] * x0[j] + acc
+            m = wj * xi + (1.0 - wj) * f[i]
+            wh = wj * h[j, i]
+            v = wh * wh * px[j]
+            if has_cov:
+                s_g = 0.0
+                s_c = 0.0
+                s_lo = 0.0
+                s_hi = 0.0
+                for k in range(Np):
+                    s_g += H[j, i, k] * dz[k]
+                    s_c += H[j, i, k] * dfc[k]
+                    s_lo += H_lo[j, i, k] * f2[k]
+                    s_hi += H_hi[j, i, k] * f2[k]
+                d_g = wj * s_g + (1.0 - wj) * dz[i]
+                d_c = wj * s_c + (1.0 - wj) * dfc[i]
+                m_lo = w_lo[j] * (h_lo[j, i] * x0[j] + s_lo) + (1.0 - w_lo[j]) * f2[i]
+                m_hi = w_hi[j] * (h_hi[j, i] * x0[j] + s_hi) + (1.0 - w_hi[j]) * f2[i]
+                d_a = (m_hi - m_lo) / span[j]
+                pv = 0.0
+                for r in range(3):
+                    dr = d_a if r == 0 else (d_g if r == 1 else d_c)
+                    for s2 in range(3):
+                        ds = d_a if s2 == 0 else (d_g if s2 == 1 else d_c)
+                        pv += dr * cov[j, r, s2] * ds
+                v += pv
+            if N > 0:
+                z0 = U[i, j] * inv_ls[0]
+                z1 = xi * inv_ls[1]
+                mean = 0.0
+                for b in range(N):
+                    d0 = z0 - Zs[j, b, 0]
+                    d1 = z1 - Zs[j, b, 1]
+                    ks[b] = sf2 * math.exp(-0.5 * (d0 * d0 + d1 * d1))
+                    mean += ks[b] * alpha[j, b]
+                # k^T Lambda^-1 k as numpy's (ks @ Kinv) . ks, by rows of Kinv (contiguous).
+                for a2 in range(N):
+                    kv[a2] = 0.0
+                for b in range(N):
+                    kb = ks[b]
+                    for a2 in range(N):
+                        kv[a2] += kb * Kinv[j, b, a2]
+                quad = 0.0
+                for a2 in range(N):
+                    quad += kv[a2] * ks[a2]
+                gv = _npmax(sf2 - quad, 0.0)
+                if gv > gp_low:
+                    mean = 0.0
+                mean = _npmin(_npmax(mean, -max_correction), max_correction)
+                m += mean
+                v += gv
+            M[i, j] = U[i, j] + conf[j] * (m - U[i, j])
+            var[i, j] = v * conf[j]
+
+
+@_jit
+def actuator_plan(V: Array, u_prev: Array, conf: Array, a: Array, inverse_min: float,
+                  max_correction: float, qd_max: Array, dqd_max: Array, x0: Array, px: Array,
+                  gain: Array, c: Array, w: Array, h: Array, H: Array, has_cov: bool,
+                  cov: Array, w_lo: Array, h_lo: Array, H_lo: Array, w_hi: Array, h_hi: Array,
+                  H_hi: Array, span: Array, Zs: Array, alpha: Array, Kinv: Array, inv_ls: Array,
+                  sf2: float, gp_low: float, U: Array, M: Array, var: Array) -> None:
+    """``_DeadBandLag.plan_commands``: :func:`actuator_commands` into ``U``, then
+    :func:`actuator_roll` of ``U`` into ``M`` and ``var`` (Np, n)."""
+    actuator_commands(V, u_prev, conf, a, gain, c, inverse_min, max_correction, qd_max, dqd_max,
+                      x0, U)
+    actuator_roll(U, x0, px, conf, gain, c, w, h, H, has_cov, cov, w_lo, h_lo, H_lo, w_hi, h_hi,
+                  H_hi, span, Zs, alpha, Kinv, inv_ls, sf2, gp_low, max_correction, M, var)
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel, once per process, unless switched
     off; then :func:`enabled` is True. A no-op without numba or with ``LAPCTL_NUMBA=0``."""
@@ -482,6 +957,23 @@ def _compile_and_warm() -> None:
              z(2), z((2, 1)), z(2), z((1, 2)), z(2), z((2, 2)), z(1), z(1), z(1),
              z((0, 0)), z(0), z((0, 0)), z((0, 0)), z(0), z(0), z((0, 3)), z((0, 0)), z(0), z(0),
              0.0, z((1, 1)), z(1), z((2, 1)), z(2), z(2), z((1, 2)), z((2, 1)), z(2))
+    # The actuator model's kernels on one joint, two bins, one pole, a two-step horizon; the
+    # GP's arrays with one sample (with none they have the same types).
+    o = np.ones
+    actuator_update(z(1), z(1), True, z(1), True, False, z(1), o(1), z(1), z(1), o(1), 1e-6,
+                    z((1, 2)), z((1, 2, 2)), z((1, 2, 3, 3)), z(1), z((1, 1, 2)),
+                    z((1, 1, 3, 3)), 0.99, 0.01, 1, z(1), z(1))
+    actuator_refit(z((1, 2, 3, 3)), z((1, 1, 3, 3)), z((1, 2)), z(1), 1.0, 1.0, 0.01, 1, 0.03,
+                   0.995, 100.0, 0.1, z(1), z(1), z(1), z((1, 3, 3)), z(1), z(1), z(1))
+    plan = (z((2, 1)), z(1), o(1), z(1), 0.0005, 0.1, o(1), o(1), z(1), z(1))
+    maps = (o(1), z((1, 2)), z((1, 2, 2)), True, z((1, 3, 3)), o(1), z((1, 2)), z((1, 2, 2)),
+            o(1), z((1, 2)), z((1, 2, 2)), o(1))
+    gp = (z((1, 1, 2)), z((1, 1)), z((1, 1, 1)), o(2), 1.0, 0.5)
+    actuator_commands(z((2, 1)), z(1), o(1), z(1), o(1), z(1), 0.0005, 0.1, o(1), o(1), z(1),
+                      z((2, 1)))
+    actuator_roll(z((2, 1)), z(1), z(1), o(1), o(1), z(1), *maps, *gp, 0.1, z((2, 1)),
+                  z((2, 1)))
+    actuator_plan(*plan, o(1), z(1), *maps, *gp, z((2, 1)), z((2, 1)), z((2, 1)))
 
 
 def carr(a: Any) -> Array:
@@ -493,5 +985,6 @@ def carr(a: Any) -> Array:
     return np.array(a, dtype=np.float64, order="C")
 
 
-__all__ = ["AVAILABLE", "carr", "dh_frames", "dh_jacobian", "enabled", "gp_horizon", "gp_predict",
-           "qp_build", "set_enabled", "warm"]
+__all__ = ["AVAILABLE", "actuator_commands", "actuator_plan", "actuator_refit", "actuator_roll",
+           "actuator_update", "carr", "dh_frames", "dh_jacobian", "enabled", "gp_horizon",
+           "gp_predict", "qp_build", "set_enabled", "warm"]

@@ -56,6 +56,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from lapctl import accel
 from lapctl.config.models import ActuatorConfig, LapctlConfig, RobotConfig
 from lapctl.exceptions import LapctlError
 from lapctl.gp.actuator_gp import JointResidualGP
@@ -199,20 +200,35 @@ class _DeadBandLag:
         self.loop_dt_s = float(loop_dt_s)
         if not (math.isfinite(self.loop_dt_s) and self.loop_dt_s > 0.0):
             raise LapctlError(f"loop_dt_s must be positive, got {loop_dt_s}")
-        self.qd_max = np.asarray(robot.qd_max_rad_s, dtype=float)
-        self.dqd_max = np.asarray(robot.qdd_max_rad_s2, dtype=float) * self.loop_dt_s
+        self.qd_max = accel.carr(np.asarray(robot.qd_max_rad_s, dtype=float))
+        self.dqd_max = accel.carr(np.asarray(robot.qdd_max_rad_s2, dtype=float) * self.loop_dt_s)
         self._maps: dict[tuple[int, float], tuple[Array, ...]] = {}
+        # The compiled path (lapctl.accel): the maps and the parameters as the kernels take
+        # them (per parameter set); no parameter covariance; no GP.
+        self._kmaps: dict[tuple[int, float], tuple[Array | bool, ...]] = {}
+        self._kp_src: ActuatorParams | None = None
+        self._kp: tuple[Array, Array, Array] = (np.zeros(0), np.zeros(0), np.zeros(0))
+        self._no_cov = np.zeros((self.n, 3, 3))
+        self._no_gp: tuple[Array, Array, Array, Array, float, float] = (
+            np.zeros((self.n, 0, 2)), np.zeros((self.n, 0)), np.zeros((self.n, 0, 0)),
+            np.ones(2), 0.0, 0.0)
 
     # The subclasses provide these.
     def _params(self) -> ActuatorParams:
         raise NotImplementedError
 
     def _state(self) -> tuple[Array, Array]:
-        """``(x (n,), var (n,))``: the lag state now and its variance."""
+        """``(x (n,), var (n,))``: the lag state now and its variance (the variance, as
+        :meth:`_conf`, a C-ordered writeable float64 array: the kernels take it as it is)."""
         raise NotImplementedError
 
     def _conf(self) -> Array:
+        """The confidence per joint (n,) in [0, 1]."""
         raise NotImplementedError
+
+    def _active(self) -> bool:
+        """Some joint is confident (``_conf().any()``)."""
+        return bool(self._conf().any())
 
     def _param_cov(self) -> Array | None:
         """Covariance (n, 3, 3) of ``(a, g, c)``, or None (exact parameters)."""
@@ -220,6 +236,20 @@ class _DeadBandLag:
 
     def _gp_at(self, Zq: Array) -> tuple[Array, Array] | None:
         return None
+
+    def _gp_factor(self) -> tuple[Array, Array, Array, Array, float, float]:
+        """The GP as the kernels take it: scaled data (n, N, 2), ``alpha`` (n, N), ``Lambda^-1``
+        (n, N, N), inverse length scales (2,), signal variance, the variance above which its
+        mean is dropped; N = 0: no GP."""
+        return self._no_gp
+
+    def _kparams(self) -> tuple[Array, Array, Array]:
+        """``(a, gain, dead band)`` (n,) of the current parameters, C-ordered for the kernels."""
+        p = self._params()
+        if p is not self._kp_src:
+            self._kp = (accel.carr(p.a), accel.carr(p.gain), accel.carr(p.dead_band_rad_s))
+            self._kp_src = p
+        return self._kp
 
     # ------------------------------------------------------------------ prediction
 
@@ -231,6 +261,11 @@ class _DeadBandLag:
         if abs(h - self.loop_dt_s) <= 1e-12 * self.loop_dt_s:
             return p.a, h
         return np.asarray(p.a ** (h / self.loop_dt_s)), h
+
+    def _clear_maps(self) -> None:
+        """Forget the maps of the parameters (they changed)."""
+        self._maps = {}
+        self._kmaps = {}
 
     def _maps_for(self, Np: int, dt_s: float | None) -> tuple[Array, ...]:
         """Cached ``(a, w, h, H)`` and, for the parameter variance, ``h, H, w`` at ``a -/+ da``."""
@@ -254,6 +289,22 @@ class _DeadBandLag:
         self._maps[key] = out
         return out
 
+    def _kmaps_for(self, Np: int, dt_s: float | None) -> tuple[Array | bool, ...]:
+        """:meth:`_maps_for` as the kernels take it, cached: ``a`` at the step, then
+        ``w, h, H, has_cov, cov`` (the parameters' covariance, zeros when exact), ``w, h, H`` at
+        ``a - da`` and at ``a + da``, and the span ``2 da``."""
+        key = (Np, self.loop_dt_s if dt_s is None else float(dt_s))
+        got = self._kmaps.get(key)
+        if got is not None:
+            return got
+        a, w, h, H, h_lo, H_lo, w_lo, h_hi, H_hi, w_hi, span = (
+            accel.carr(m) for m in self._maps_for(Np, dt_s))
+        cov = self._param_cov()
+        out = (a, w, h, H, cov is not None, self._no_cov if cov is None else accel.carr(cov),
+               w_lo, h_lo, H_lo, w_hi, h_hi, H_hi, span)
+        self._kmaps[key] = out
+        return out
+
     def _roll(self, U: Array, x0: Array, maps: tuple[Array, ...]) -> tuple[Array, Array, Array]:
         """``(M (n, Np), X (n, Np), f (n, Np))`` of the commands ``U`` (Np, n), closed form."""
         p = self._params()
@@ -272,9 +323,17 @@ class _DeadBandLag:
         U = np.asarray(U, dtype=float)
         if U.ndim != 2 or U.shape[1] != self.n:
             raise LapctlError(f"predict needs U (Np, {self.n}), got {U.shape}")
-        conf = self._conf()
-        if not conf.any():
+        if not self._active():
             return U.copy(), np.zeros_like(U)
+        conf = self._conf()
+        if accel.enabled():
+            x0, px = self._state()
+            _, gain, c = self._kparams()
+            M_c, var_c = np.empty(U.shape), np.empty(U.shape)
+            accel.actuator_roll(accel.carr(U), accel.carr(x0), px, conf, gain, c,
+                                *self._kmaps_for(U.shape[0], dt_s)[1:], *self._gp_factor(),
+                                self.cfg.max_correction_rad_s, M_c, var_c)
+            return M_c, var_c
         maps = self._maps_for(U.shape[0], dt_s)
         x0, px = self._state()
         M, X, _f = self._roll(U, x0, maps)
@@ -339,9 +398,20 @@ class _DeadBandLag:
         if V.ndim != 2 or V.shape[1] != self.n or u_prev.shape != (self.n,):
             raise LapctlError(f"plan_commands needs V (Np, {self.n}) and u_prev ({self.n},), "
                               f"got {V.shape}, {u_prev.shape}")
-        conf = self._conf()
-        if not conf.any():
+        if not self._active():
             return V.copy(), V.copy(), np.zeros_like(V)
+        conf = self._conf()
+        if accel.enabled():
+            km = self._kmaps_for(V.shape[0], dt_s)
+            x0, px = self._state()
+            _, gain, c = self._kparams()
+            cfg = self.cfg
+            U_c, M_c, var_c = np.empty(V.shape), np.empty(V.shape), np.empty(V.shape)
+            accel.actuator_plan(accel.carr(V), accel.carr(u_prev), conf, km[0],
+                                cfg.inverse_min_rad_s, cfg.max_correction_rad_s, self.qd_max,
+                                self.dqd_max, accel.carr(x0), px, gain, c, *km[1:],
+                                *self._gp_factor(), U_c, M_c, var_c)
+            return U_c, M_c, var_c
         U = self._commands(V, u_prev, conf, dt_s)
         M, var = self.predict(U, dt_s)
         return U, M, var
@@ -354,10 +424,19 @@ class _DeadBandLag:
         if V.ndim != 2 or V.shape[1] != self.n or u_prev.shape != (self.n,):
             raise LapctlError(f"compensate needs V (Np, {self.n}) and u_prev ({self.n},), "
                               f"got {V.shape}, {u_prev.shape}")
-        conf = self._conf()
-        if not conf.any():
+        if not self._active():
             return V[0].copy()
-        return self._commands(V[: min(2, V.shape[0])], u_prev, conf, None)[0]
+        conf = self._conf()
+        V2 = V[: min(2, V.shape[0])]
+        if accel.enabled():
+            a, gain, c = self._kparams()
+            x0, _ = self._state()
+            U = np.empty(V2.shape)
+            accel.actuator_commands(accel.carr(V2), accel.carr(u_prev), conf, a, gain,
+                                    c, self.cfg.inverse_min_rad_s, self.cfg.max_correction_rad_s,
+                                    self.qd_max, self.dqd_max, accel.carr(x0), U)
+            return U[0]
+        return self._commands(V2, u_prev, conf, None)[0]
 
     def _commands(self, V: Array, u_prev: Array, conf: Array, dt_s: float | None) -> Array:
         p = self._params()
@@ -421,6 +500,9 @@ class KnownActuator(_DeadBandLag):
     def _conf(self) -> Array:
         return self._ones
 
+    def _active(self) -> bool:
+        return True
+
 
 class ActuatorModel(_DeadBandLag):
     """The actuator learned online (module docstring): :meth:`update` once per loop cycle."""
@@ -447,6 +529,10 @@ class ActuatorModel(_DeadBandLag):
         v0 = _RIDGE_V_SHARE * cfg.dead_band_max_rad_s
         self._ridge = cfg.prior_samples * np.array([v0 * v0, 1.0])  # on (g, -g c), toward (1, 0)
         self._rows = np.arange(n)
+        # The compiled path's own lag state, its variance and a stand-in for a missing qd.
+        self._xw = np.zeros(n)
+        self._Pw = np.zeros(n)
+        self._no_qd = np.zeros(n)
         self.gp: JointResidualGP | None = None
         if cfg.gp_kernel == "squared_exponential":
             self.gp = JointResidualGP(n, cfg.gp_window, cfg.gp_signal_variance,
@@ -479,7 +565,8 @@ class ActuatorModel(_DeadBandLag):
         self._gp_stale = False
         self.n_updates = 0
         self.n_rejected = 0
-        self._maps = {}
+        self._any_conf = False
+        self._clear_maps()
         if self.gp is not None:
             self.gp.clear()
 
@@ -515,6 +602,7 @@ class ActuatorModel(_DeadBandLag):
                                  np.array(snap["dead_band_rad_s"], dtype=float), self.loop_dt_s)
         self._cov = np.array(snap["cov"], dtype=float)
         self._confidence = np.clip(np.array(snap["confidence"], dtype=float), 0.0, 1.0)
+        self._any_conf = bool(self._confidence.any())
         self._R = np.array(snap["R"], dtype=float)
         self._noise_var = np.array(snap["noise_var"], dtype=float)
 
@@ -554,8 +642,21 @@ class ActuatorModel(_DeadBandLag):
     def _conf(self) -> Array:
         return self._confidence
 
+    def _active(self) -> bool:
+        return self._any_conf
+
     def _param_cov(self) -> Array | None:
         return self._cov
+
+    def _gp_factor(self) -> tuple[Array, Array, Array, Array, float, float]:
+        gp = self.gp
+        if gp is None or gp.n_factored == 0:
+            return self._no_gp
+        Zs, alpha, Kinv = gp.factor()
+        sf2 = gp.signal_variance
+        return (accel.carr(Zs), accel.carr(alpha), accel.carr(Kinv),
+                accel.carr(gp.inverse_length_scales), sf2,
+                (1.0 - self.cfg.gp_min_confidence) * sf2)
 
     def _gp_at(self, Zq: Array) -> tuple[Array, Array] | None:
         gp = self.gp
@@ -581,6 +682,9 @@ class ActuatorModel(_DeadBandLag):
         q = np.asarray(q, dtype=float)
         u = np.asarray(u_applied, dtype=float)
         qd_arr = None if qd is None else np.asarray(qd, dtype=float)
+        if accel.enabled():
+            self._update_compiled(q, qd_arr, u, dt_s)
+            return
         ok = (q.shape == (self.n,) and u.shape == (self.n,) and math.isfinite(dt_s)
               and dt_s > 0.0 and bool(np.isfinite(q).all()) and bool(np.isfinite(u).all())
               and (qd_arr is None or (qd_arr.shape == (self.n,)
@@ -597,6 +701,10 @@ class ActuatorModel(_DeadBandLag):
         self._filter(u, qd_arr, first)
         self._q_prev = q.copy()
         self._x_prev = self._x.copy()
+        self._scheduled()
+
+    def _scheduled(self) -> None:
+        """The refit every ``refit_every`` cycles, the GP's refactor half-way between."""
         k = self._cycles % self.cfg.refit_every
         if k == 0:
             self.refit()
@@ -604,6 +712,54 @@ class ActuatorModel(_DeadBandLag):
               and (self.gp.dirty or self._gp_stale)):
             self.gp.refactor(self._phys_mean_at)
             self._gp_stale = False
+
+    def _update_compiled(self, q: Array, qd: Array | None, u: Array, dt_s: float) -> None:
+        """:meth:`update` through :func:`lapctl.accel.actuator_update` (the statistics and the
+        filter in one kernel, which also checks the values are finite)."""
+        n = self.n
+        if not (q.shape == (n,) and u.shape == (n,) and math.isfinite(dt_s) and dt_s > 0.0
+                and (qd is None or qd.shape == (n,))):
+            self.n_rejected += 1
+            self._q_prev = None
+            return
+        first = self._q_prev is None
+        learn = (not first and qd is not None
+                 and abs(dt_s - self.loop_dt_s) <= 0.2 * self.loop_dt_s)
+        x, P = self._xw, self._Pw
+        if self._x is not x:
+            x[:] = self._x
+        if self._P is not P:
+            P[:] = self._P
+        a, gain, c = self._kparams()
+        uc = accel.carr(u)
+        if not accel.actuator_update(
+                accel.carr(q), self._no_qd if qd is None else accel.carr(qd), qd is not None, uc,
+                learn, first, a, gain, c, self._confidence, self._R,
+                self.cfg.state_noise_std_rad_s ** 2, self._counts, self._zf, self._oe,
+                self._a_grid, self._zt, self._oet, self._decay, self.res, self.n_fine, x, P):
+            self.n_rejected += 1
+            self._q_prev = None
+            return
+        self._x, self._P = x, P
+        self._cycles += 1
+        if learn:
+            self.n_updates += 1
+            self._gp_sample(uc, q, dt_s)
+        if self._q_prev is None:
+            self._q_prev = q.copy()
+        else:
+            np.copyto(self._q_prev, q)
+        np.copyto(self._x_prev, x)
+        self._scheduled()
+
+    def _gp_sample(self, u: Array, q: Array, dt_s: float) -> None:
+        """The GP's sample of this cycle, every ``gp_sample_every`` learning cycles."""
+        gp = self.gp
+        if gp is not None and self.n_updates % self.cfg.gp_sample_every == 0:
+            assert self._q_prev is not None
+            x = self._x_prev
+            if np.any(np.abs(u) > 0.0) or np.any(np.abs(x) > self.res):
+                gp.add(np.stack([u, x], axis=1), (q - self._q_prev) / dt_s)
 
     def _learn(self, u: Array, qd: Array, q: Array, dt_s: float) -> None:
         """One sample per joint: the command ``u`` ran, ``qd`` is measured now. The output-error
@@ -641,11 +797,7 @@ class ActuatorModel(_DeadBandLag):
         self._oet *= dec
         self._oet += pt[:, :, :, None] * pt[:, :, None, :]
         self.n_updates += 1
-        gp = self.gp
-        if gp is not None and self.n_updates % self.cfg.gp_sample_every == 0:
-            x = self._x_prev
-            if np.any(np.abs(u) > 0.0) or np.any(np.abs(x) > self.res):
-                gp.add(np.stack([u, x], axis=1), (q - self._q_prev) / dt_s)
+        self._gp_sample(u, q, dt_s)
 
     def _filter(self, u: Array, qd: Array | None, first: bool) -> None:
         """The lag state: a Kalman step on the current model (the raw ``qd`` where the model
@@ -677,8 +829,29 @@ class ActuatorModel(_DeadBandLag):
         """Fit ``(a, g, c)`` of every joint from the statistics (every ``refit_every`` cycles;
         callable any time): the instrumental-variable estimate for every candidate dead band on
         a bin edge, with the ridge toward the identity; the least residual wins."""
+        if accel.enabled():
+            self._refit_compiled()
+            return
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
             self._refit()
+
+    def _refit_compiled(self) -> None:
+        """:meth:`refit` through :func:`lapctl.accel.actuator_refit` (bit-equal to ``_refit``)."""
+        n = self.n
+        a, gain, c, conf, R, s2 = (np.empty(n) for _ in range(6))
+        cov = np.empty((n, 3, 3))
+        accel.actuator_refit(self._oe, self._oet, self._counts, self._a_grid,
+                             float(self._ridge[0]), float(self._ridge[1]), self.res, self.n_fine,
+                             self.cfg.dead_band_max_rad_s, A_MAX, 0.5 * self.cfg.confident_samples,
+                             self.cfg.max_gain_rel_std, a, gain, c, cov, conf, R, s2)
+        self._p = ActuatorParams(a, gain, c, self.loop_dt_s)
+        self._cov = cov
+        self._confidence = conf
+        self._any_conf = bool(conf.any())
+        self._R = R
+        self._noise_var = s2
+        self._clear_maps()
+        self._gp_stale = True
 
     def _fit2(self, O: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
         """Ridge least squares ``qd = beta1 psi1 + beta2 psi2`` from sums ``O`` (..., 3, 3) of
@@ -761,9 +934,10 @@ class ActuatorModel(_DeadBandLag):
         self._p = ActuatorParams(a, np.where(good, gain, 1.0), c, self.loop_dt_s)
         self._cov = np.where(good[:, None, None], cov, 0.0)
         self._confidence = conf
+        self._any_conf = bool(conf.any())
         self._R = np.maximum(s2, 1e-12)
         self._noise_var = s2
-        self._maps = {}
+        self._clear_maps()
         # The GP's targets are against the model: rebuilt in another cycle (update), so one
         # cycle never pays for both.
         self._gp_stale = True

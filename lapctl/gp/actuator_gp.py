@@ -72,6 +72,16 @@ class JointResidualGP:
         return self._alpha.shape[1]
 
     @property
+    def inverse_length_scales(self) -> Array:
+        """``1 / (l_u, l_x)`` (2,) [s/rad]."""
+        return self._inv_ls
+
+    def factor(self) -> tuple[Array, Array, Array]:
+        """What :meth:`predict` uses, as stored (C-ordered, not copies: read only): the scaled
+        inputs ``Zs`` (n, N, 2), ``alpha = Lambda^-1 y`` (n, N) and ``Lambda^-1`` (n, N, N)."""
+        return self._Zs, self._alpha, self._Kinv
+
+    @property
     def dirty(self) -> bool:
         """True when samples came in since the last :meth:`refactor`."""
         return self._dirty
@@ -113,9 +123,9 @@ class JointResidualGP:
         K = self._gram(Zs, Zs)
         idx = np.arange(N)
         K[:, idx, idx] += self.noise_variance
-        self._Kinv = np.asarray(np.linalg.inv(K), dtype=np.float64)
-        self._alpha = np.einsum("jab,jb->ja", self._Kinv, y)
-        self._Zs = Zs.copy()
+        self._Kinv = np.ascontiguousarray(np.linalg.inv(K), dtype=np.float64)
+        self._alpha = np.ascontiguousarray(np.einsum("jab,jb->ja", self._Kinv, y))
+        self._Zs = np.ascontiguousarray(Zs)
 
     def _gram(self, A: Array, B: Array) -> Array:
         """``k(A, B)`` (n, m, N) of scaled inputs ``A`` (n, m, 2), ``B`` (n, N, 2)."""
