@@ -774,6 +774,44 @@ def actuator_refit(oe: Array, oet: Array, counts: Array, a_grid: Array, dg: floa
 
 
 @_jit
+def _lag_map_row(aj: float, s: int, j: int, w: Array, h: Array, H: Array) -> None:
+    """``lapctl.gp.actuator.lag_mean_weight`` into ``w[s, j]`` and ``lag_maps`` into
+    ``h[s, j]`` (Np,), ``H[s, j]`` (Np, Np) for the pole ``aj``, with libm's ``pow`` and ``log``
+    (numpy's own where it has no SIMD versions of them: bit-equal there, else to rounding)."""
+    Np = h.shape[2]
+    if aj > 1e-12 and aj < 1.0 - 1e-9:
+        w[s, j] = (1.0 - aj) / -math.log(aj)
+    elif aj >= 1.0 - 1e-9:
+        w[s, j] = 1.0
+    else:
+        w[s, j] = 0.0
+    for i in range(Np):  # a^i, each once
+        h[s, j, i] = math.pow(aj, float(i))
+    for i in range(Np):
+        for k in range(Np):
+            p = i - 1 - k
+            H[s, j, i, k] = (1.0 - aj) * h[s, j, p] if p >= 0 else 0.0
+
+
+@_jit
+def actuator_maps(pa: Array, a: Array, r: float, a_max: float, abs_step: float, rel_step: float,
+                  w: Array, h: Array, H: Array, span: Array) -> None:
+    """``_DeadBandLag._maps_for``: the lag maps ``w`` (3, n), ``h`` (3, n, Np), ``H``
+    (3, n, Np, Np) of a prediction step at its poles ``a`` (n,) (``[0]``) and, for the pole's
+    central difference, at ``(pa -/+ da)^r`` (``[1]``, ``[2]``) with ``da = abs_step +
+    rel_step pa`` from the model's poles ``pa`` (n,) (``r``: the step in loop periods); the
+    difference's ``span`` (n,)."""
+    for j in range(pa.shape[0]):
+        da = abs_step + rel_step * pa[j]
+        lo = _npmax(pa[j] - da, 0.0)
+        hi = _npmin(pa[j] + da, a_max)
+        span[j] = hi - lo
+        _lag_map_row(a[j], 0, j, w, h, H)
+        _lag_map_row(math.pow(lo, r), 1, j, w, h, H)
+        _lag_map_row(math.pow(hi, r), 2, j, w, h, H)
+
+
+@_jit
 def actuator_commands(V: Array, u_prev: Array, conf: Array, a: Array, gain: Array, c: Array,
                       inverse_min: float, max_correction: float, qd_max: Array, dqd_max: Array,
                       x0: Array, U: Array) -> None:
@@ -965,15 +1003,15 @@ def _compile_and_warm() -> None:
                     z((1, 1, 3, 3)), 0.99, 0.01, 1, z(1), z(1))
     actuator_refit(z((1, 2, 3, 3)), z((1, 1, 3, 3)), z((1, 2)), z(1), 1.0, 1.0, 0.01, 1, 0.03,
                    0.995, 100.0, 0.1, z(1), z(1), z(1), z((1, 3, 3)), z(1), z(1), z(1))
-    plan = (z((2, 1)), z(1), o(1), z(1), 0.0005, 0.1, o(1), o(1), z(1), z(1))
-    maps = (o(1), z((1, 2)), z((1, 2, 2)), True, z((1, 3, 3)), o(1), z((1, 2)), z((1, 2, 2)),
-            o(1), z((1, 2)), z((1, 2, 2)), o(1))
-    gp = (z((1, 1, 2)), z((1, 1)), z((1, 1, 1)), o(2), 1.0, 0.5)
-    actuator_commands(z((2, 1)), z(1), o(1), z(1), o(1), z(1), 0.0005, 0.1, o(1), o(1), z(1),
-                      z((2, 1)))
-    actuator_roll(z((2, 1)), z(1), z(1), o(1), o(1), z(1), *maps, *gp, 0.1, z((2, 1)),
-                  z((2, 1)))
-    actuator_plan(*plan, o(1), z(1), *maps, *gp, z((2, 1)), z((2, 1)), z((2, 1)))
+    z1, o1, z21, z12, z122 = z(1), o(1), z((2, 1)), z((1, 2)), z((1, 2, 2))
+    actuator_maps(z1, z1, 1.0, 0.995, 1e-6, 1e-4, z((3, 1)), z((3, 1, 2)), z((3, 1, 2, 2)), z(1))
+    actuator_commands(z21, z1, o1, z1, o1, z1, 0.0005, 0.1, o1, o1, z1, z((2, 1)))
+    gp = (z((1, 1, 2)), z((1, 1)), z((1, 1, 1)), o(2))
+    actuator_roll(z21, z1, z1, o1, o1, z1, o1, z12, z122, True, z((1, 3, 3)), o1, z12, z122, o1,
+                  z12, z122, o1, *gp, 1.0, 0.5, 0.1, z((2, 1)), z((2, 1)))
+    actuator_plan(z21, z1, o1, z1, 0.0005, 0.1, o1, o1, z1, z1, o1, z1, o1, z12, z122, True,
+                  z((1, 3, 3)), o1, z12, z122, o1, z12, z122, o1, *gp, 1.0, 0.5, z((2, 1)),
+                  z((2, 1)), z((2, 1)))
 
 
 def carr(a: Any) -> Array:
@@ -985,6 +1023,6 @@ def carr(a: Any) -> Array:
     return np.array(a, dtype=np.float64, order="C")
 
 
-__all__ = ["AVAILABLE", "actuator_commands", "actuator_plan", "actuator_refit", "actuator_roll",
+__all__ = ["AVAILABLE", "actuator_commands", "actuator_maps", "actuator_plan", "actuator_refit", "actuator_roll",
            "actuator_update", "carr", "dh_frames", "dh_jacobian", "enabled", "gp_horizon",
            "gp_predict", "qp_build", "set_enabled", "warm"]

@@ -6,8 +6,10 @@
    excitation). Per joint: gain, dead band and lag errors every second; the share of the true
    actuator residual (executed minus commanded, noise-free) explained on active cycles.
 2. The GP's kernel and values by marginal likelihood on the calibration run's residuals.
-3. Cost per cycle of update + predict (Np steps) + plan_commands (the compensation along the
-   horizon) + compensate, median and p99 (one thread).
+3. Cost per cycle of update + plan_commands (the compensation along the horizon and its
+   prediction), the compiled kernels against the numpy path in the same run, on the same
+   closed-loop commands, the GP off and on (:func:`lapctl.bench.actuator.actuator_cost`, also
+   in ``lapctl bench``): median and p99 of the thread's CPU time.
 4. The actuator's size from 0 to 3x (dead band, viscous loss and lag scaled together): the
    identification quality on each plant's own closed-loop commands.
 
@@ -22,13 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from lapctl.bench.actuator import actuator_cost
 from lapctl.config.models import LapctlConfig
 from lapctl.eval.runner import run_closed_loop
 from lapctl.gp.actuator import ActuatorModel, excitation
@@ -99,41 +101,6 @@ def errors(run: dict[str, Any]) -> dict[str, Any]:
             "confidence": h["confidence"]}
 
 
-def cost(cfg: LapctlConfig, U: np.ndarray, model: ActuatorModel) -> dict[str, float]:
-    """Per-cycle cost [us, this thread's CPU time: preemption by other processes not counted] of
-    a controller cycle's use of a learnt model fed the recorded commands: ``update``, then
-    ``plan_commands`` (the compensated commands along the horizon, their executed velocity and
-    variance: the prediction and the command of phase 2; ``compensate`` is its first row), and
-    ``predict`` alone (the prediction-only variant), each with its median and p99."""
-    Np = cfg.controller.horizon_np
-    dt = 1.0 / cfg.loop.rate_hz
-    rng = np.random.default_rng(0)
-    q = np.zeros(U.shape[1])
-    clock = time.thread_time_ns
-    times: dict[str, list[float]] = {"update": [], "plan_commands": [], "predict": [],
-                                     "cycle": []}
-    for k in range(1, U.shape[0] - Np):
-        qd = U[k - 1] + rng.normal(0.0, 0.005, U.shape[1])
-        q = q + U[k - 1] * dt
-        plan = U[k : k + Np]
-        t0 = clock()
-        model.update(q, qd, U[k - 1], dt)
-        t1 = clock()
-        model.plan_commands(plan, U[k - 1])
-        t2 = clock()
-        model.predict(plan)
-        t3 = clock()
-        for key, a, b in (("update", t0, t1), ("plan_commands", t1, t2), ("predict", t2, t3),
-                          ("cycle", t0, t2)):
-            times[key].append((b - a) / 1e3)
-    out: dict[str, float] = {}
-    for key, v in times.items():
-        arr = np.array(v)
-        out[f"{key}_p50_us"] = float(np.median(arr))
-        out[f"{key}_p99_us"] = float(np.percentile(arr, 99))
-    return out
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, type=Path)
@@ -182,9 +149,8 @@ def main() -> int:
                      "length_scales_rad_s": list(fit.length_scales_rad_s),
                      "noise_variance": fit.noise_variance, "lml": fit.lml}
 
-    # 3. Cost per cycle (a learnt model, the GP as configured).
-    res["cost"] = cost(cfg, U_cl, warm)
-    res["cost_gp_off"] = cost(cfg, U_cl, cal_model)
+    # 3. Cost per cycle: a calibrated model fed visionsafe's closed-loop commands, both paths.
+    res["cost"] = actuator_cost(cfg, U_cl.shape[0] - 120, commands=U_cl, seed=args.seed)
 
     # 4. The 0-3x sweep of the actuator's size.
     sweep = []
@@ -205,7 +171,7 @@ def main() -> int:
     res["load_after"] = os.getloadavg()[0]
     (args.out / "actuator.json").write_text(json.dumps(res, indent=1))
     plot(res, args.out / "identification.png")
-    print(json.dumps({k: res[k] for k in ("cost", "cost_gp_off", "gp_fit")}, indent=1))
+    print(json.dumps({k: res[k] for k in ("cost", "gp_fit")}, indent=1))
     print(json.dumps({k: {kk: vv for kk, vv in v.items() if "history" not in kk and kk != "final"}
                       if isinstance(v, dict) else v for k, v in res["paper_sim"].items()
                       if "history" not in k}, indent=1))

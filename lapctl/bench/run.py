@@ -11,6 +11,7 @@ from typing import Any
 
 from lapctl.bench import cycle as cyc
 from lapctl.bench import loop as lp
+from lapctl.bench.actuator import actuator_cost
 from lapctl.bench.daemon_e2e import daemon_e2e
 from lapctl.bench.stats import machine, peak_rss_mb, rss_mb
 from lapctl.config.models import LapctlConfig
@@ -99,6 +100,7 @@ def run_bench(cfg: LapctlConfig, opts: BenchOptions,
         "solvers": solvers,
         "rcm_overhead": rcm_cost,
         "lean_vs_reference": lean,
+        "actuator_model": actuator_cost(cfg, opts.cycles),
         "loop": {
             "rate_hz": cfg.loop.rate_hz,
             "period_error_us": period_error,

@@ -63,6 +63,12 @@ from lapctl.gp.actuator_gp import JointResidualGP
 
 Array = NDArray[np.float64]
 
+#: The compiled path's maps of a prediction step (:meth:`_DeadBandLag._kmaps_for`) and its GP
+#: (:meth:`_DeadBandLag._gp_factor`).
+KernelMaps = tuple[Array, Array, Array, Array, bool, Array, Array, Array, Array, Array, Array,
+                   Array, Array]
+KernelGP = tuple[Array, Array, Array, Array, float, float]
+
 #: Largest discrete lag pole the fit accepts (tau = 200 dt).
 A_MAX = 0.995
 #: Typical velocity of the ridge's pseudo-samples, as a share of ``dead_band_max_rad_s``.
@@ -205,11 +211,11 @@ class _DeadBandLag:
         self._maps: dict[tuple[int, float], tuple[Array, ...]] = {}
         # The compiled path (lapctl.accel): the maps and the parameters as the kernels take
         # them (per parameter set); no parameter covariance; no GP.
-        self._kmaps: dict[tuple[int, float], tuple[Array | bool, ...]] = {}
+        self._kmaps: dict[tuple[int, float], KernelMaps] = {}
         self._kp_src: ActuatorParams | None = None
         self._kp: tuple[Array, Array, Array] = (np.zeros(0), np.zeros(0), np.zeros(0))
         self._no_cov = np.zeros((self.n, 3, 3))
-        self._no_gp: tuple[Array, Array, Array, Array, float, float] = (
+        self._no_gp: KernelGP = (
             np.zeros((self.n, 0, 2)), np.zeros((self.n, 0)), np.zeros((self.n, 0, 0)),
             np.ones(2), 0.0, 0.0)
 
@@ -237,7 +243,7 @@ class _DeadBandLag:
     def _gp_at(self, Zq: Array) -> tuple[Array, Array] | None:
         return None
 
-    def _gp_factor(self) -> tuple[Array, Array, Array, Array, float, float]:
+    def _gp_factor(self) -> KernelGP:
         """The GP as the kernels take it: scaled data (n, N, 2), ``alpha`` (n, N), ``Lambda^-1``
         (n, N, N), inverse length scales (2,), signal variance, the variance above which its
         mean is dropped; N = 0: no GP."""
@@ -289,19 +295,26 @@ class _DeadBandLag:
         self._maps[key] = out
         return out
 
-    def _kmaps_for(self, Np: int, dt_s: float | None) -> tuple[Array | bool, ...]:
-        """:meth:`_maps_for` as the kernels take it, cached: ``a`` at the step, then
-        ``w, h, H, has_cov, cov`` (the parameters' covariance, zeros when exact), ``w, h, H`` at
-        ``a - da`` and at ``a + da``, and the span ``2 da``."""
+    def _kmaps_for(self, Np: int, dt_s: float | None) -> KernelMaps:
+        """:meth:`_maps_for` as the kernels take it, cached (built by
+        :func:`lapctl.accel.actuator_maps`): ``a`` at the step, then ``w, h, H, has_cov, cov``
+        (the parameters' covariance, zeros when exact), ``w, h, H`` at ``a - da`` and at
+        ``a + da``, and the span ``2 da``."""
         key = (Np, self.loop_dt_s if dt_s is None else float(dt_s))
         got = self._kmaps.get(key)
         if got is not None:
             return got
-        a, w, h, H, h_lo, H_lo, w_lo, h_hi, H_hi, w_hi, span = (
-            accel.carr(m) for m in self._maps_for(Np, dt_s))
+        a, hstep = self._step_params(dt_s)
+        n = self.n
+        w, h = np.empty((3, n)), np.empty((3, n, Np))
+        H, span = np.empty((3, n, Np, Np)), np.empty(n)
+        a = accel.carr(a)
+        accel.actuator_maps(self._kparams()[0], a, hstep / self.loop_dt_s, A_MAX, _ABS_STEP,
+                            _REL_STEP, w, h, H, span)
         cov = self._param_cov()
-        out = (a, w, h, H, cov is not None, self._no_cov if cov is None else accel.carr(cov),
-               w_lo, h_lo, H_lo, w_hi, h_hi, H_hi, span)
+        out: KernelMaps = (a, w[0], h[0], H[0], cov is not None,
+                           self._no_cov if cov is None else accel.carr(cov), w[1], h[1], H[1],
+                           w[2], h[2], H[2], span)
         self._kmaps[key] = out
         return out
 
@@ -327,13 +340,7 @@ class _DeadBandLag:
             return U.copy(), np.zeros_like(U)
         conf = self._conf()
         if accel.enabled():
-            x0, px = self._state()
-            _, gain, c = self._kparams()
-            M_c, var_c = np.empty(U.shape), np.empty(U.shape)
-            accel.actuator_roll(accel.carr(U), accel.carr(x0), px, conf, gain, c,
-                                *self._kmaps_for(U.shape[0], dt_s)[1:], *self._gp_factor(),
-                                self.cfg.max_correction_rad_s, M_c, var_c)
-            return M_c, var_c
+            return self._predict_compiled(U, conf, dt_s)
         maps = self._maps_for(U.shape[0], dt_s)
         x0, px = self._state()
         M, X, _f = self._roll(U, x0, maps)
@@ -349,6 +356,19 @@ class _DeadBandLag:
         M = U.T + conf[:, None] * (M - U.T)
         var *= conf[:, None]
         return np.ascontiguousarray(M.T), np.ascontiguousarray(var.T)
+
+    def _predict_compiled(self, U: Array, conf: Array, dt_s: float | None) -> tuple[Array, Array]:
+        """:meth:`predict` through :func:`lapctl.accel.actuator_roll`."""
+        x0, px = self._state()
+        _, gain, c = self._kparams()
+        _, w, h, H, has_cov, cov, w_lo, h_lo, H_lo, w_hi, h_hi, H_hi, span = self._kmaps_for(
+            U.shape[0], dt_s)
+        Zs, alpha, Kinv, inv_ls, sf2, gp_low = self._gp_factor()
+        M, var = np.empty(U.shape), np.empty(U.shape)
+        accel.actuator_roll(accel.carr(U), accel.carr(x0), px, conf, gain, c, w, h, H, has_cov,
+                            cov, w_lo, h_lo, H_lo, w_hi, h_hi, H_hi, span, Zs, alpha, Kinv,
+                            inv_ls, sf2, gp_low, self.cfg.max_correction_rad_s, M, var)
+        return M, var
 
     def _param_var(self, U: Array, x0: Array, maps: tuple[Array, ...], cov: Array) -> Array:
         """``diag(D Cov D^T)`` (n, Np): the parameters' covariance through the sensitivities
@@ -402,18 +422,26 @@ class _DeadBandLag:
             return V.copy(), V.copy(), np.zeros_like(V)
         conf = self._conf()
         if accel.enabled():
-            km = self._kmaps_for(V.shape[0], dt_s)
-            x0, px = self._state()
-            _, gain, c = self._kparams()
-            cfg = self.cfg
-            U_c, M_c, var_c = np.empty(V.shape), np.empty(V.shape), np.empty(V.shape)
-            accel.actuator_plan(accel.carr(V), accel.carr(u_prev), conf, km[0],
-                                cfg.inverse_min_rad_s, cfg.max_correction_rad_s, self.qd_max,
-                                self.dqd_max, accel.carr(x0), px, gain, c, *km[1:],
-                                *self._gp_factor(), U_c, M_c, var_c)
-            return U_c, M_c, var_c
+            return self._plan_compiled(V, u_prev, conf, dt_s)
         U = self._commands(V, u_prev, conf, dt_s)
         M, var = self.predict(U, dt_s)
+        return U, M, var
+
+    def _plan_compiled(self, V: Array, u_prev: Array, conf: Array,
+                       dt_s: float | None) -> tuple[Array, Array, Array]:
+        """:meth:`plan_commands` through :func:`lapctl.accel.actuator_plan` (the commands and
+        their prediction in one call)."""
+        a, w, h, H, has_cov, cov, w_lo, h_lo, H_lo, w_hi, h_hi, H_hi, span = self._kmaps_for(
+            V.shape[0], dt_s)
+        Zs, alpha, Kinv, inv_ls, sf2, gp_low = self._gp_factor()
+        x0, px = self._state()
+        _, gain, c = self._kparams()
+        cfg = self.cfg
+        U, M, var = np.empty(V.shape), np.empty(V.shape), np.empty(V.shape)
+        accel.actuator_plan(accel.carr(V), accel.carr(u_prev), conf, a, cfg.inverse_min_rad_s,
+                            cfg.max_correction_rad_s, self.qd_max, self.dqd_max, accel.carr(x0),
+                            px, gain, c, w, h, H, has_cov, cov, w_lo, h_lo, H_lo, w_hi, h_hi,
+                            H_hi, span, Zs, alpha, Kinv, inv_ls, sf2, gp_low, U, M, var)
         return U, M, var
 
     def compensate(self, V: Array, u_prev: Array) -> Array:
@@ -648,7 +676,7 @@ class ActuatorModel(_DeadBandLag):
     def _param_cov(self) -> Array | None:
         return self._cov
 
-    def _gp_factor(self) -> tuple[Array, Array, Array, Array, float, float]:
+    def _gp_factor(self) -> KernelGP:
         gp = self.gp
         if gp is None or gp.n_factored == 0:
             return self._no_gp

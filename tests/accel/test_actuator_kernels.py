@@ -227,7 +227,7 @@ def test_the_oracle_equals_the_numpy_path() -> None:
     U = closed_loop_like(6, 3.0, rng)
     prev = np.zeros(6)
     for k in range(U.shape[0] - NP):
-        for V in _plans(U, k, rng) + [U[k : k + 2]]:
+        for V in [*_plans(U, k, rng), U[k : k + 2]]:
             out = {}
             for path in ("numpy", "compiled"):
                 _on(path)
