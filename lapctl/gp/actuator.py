@@ -44,6 +44,10 @@ prediction and, through ``J_s``, the barrier margin: :func:`image_variance`);
 :meth:`ActuatorModel.compensate` the command that makes the executed velocity follow a plan (the
 exact inverse of the model: a dead band lifted, the lag's next state hit), bounded, within the
 velocity and acceleration limits, and the plan itself where the model is not confident.
+
+The numpy code here is the reference; with numba the same steps run as the compiled kernels of
+:mod:`lapctl.accel` (``actuator_*``: statistics, lag state, refit and commands bit-equal, the
+prediction equal to rounding; ``LAPCTL_NUMBA=0`` keeps the numpy path).
 """
 
 from __future__ import annotations
