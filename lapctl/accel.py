@@ -448,8 +448,9 @@ def qp_build(
 # The learned actuator of lapctl.gp.actuator (issue 27): the per-cycle statistics and the lag
 # state's filter, the refit, and the prediction / inverse along a horizon. Each is the numpy
 # code of ActuatorModel / _DeadBandLag in loops, in the same order of operations where numpy's
-# is defined (elementwise, cumsum, sum): the statistics and the refit are bit-equal, the
-# prediction equal to rounding (numpy's matmul and einsum sum in an order of their own).
+# is defined (elementwise, cumsum, sum): the statistics, the refit and the commands are
+# bit-equal, the prediction equal to rounding (numpy's matmul and einsum sum in orders of their
+# own; tests/accel/test_actuator_kernels.py).
 
 
 @_jit
