@@ -50,6 +50,10 @@ _R = RejectReason
 #: Why a keypoint was dropped from a frame that was otherwise kept.
 DROP_OUTSIDE_IMAGE = "outside_image"
 DROP_DEPTH_RANGE = "depth_range"
+#: Keypoints may lie this fraction of the image's width (height) beyond its left and right (top
+#: and bottom) edges: the undistorted field of a barrel lens, whose periphery undistorts beyond
+#: ``[0, W] x [0, H]`` in the same intrinsics (docs/wire.md section 3, docs/vision.md).
+UNDISTORTED_FIELD_FRACTION = 0.5
 _PHASES = ("transit", "work")
 
 
@@ -182,19 +186,26 @@ def _envelope(msg: Msg) -> tuple[int, int]:
 # --------------------------------------------------------------------------- in/*
 
 
+def keypoint_field(limits: WireLimits) -> tuple[float, float, float, float]:
+    """``(u_min, v_min, u_max, v_max)`` [px]: where a keypoint may lie, the image widened by
+    :data:`UNDISTORTED_FIELD_FRACTION` of its size on every side (plus ``image_margin_px``)."""
+    mu = UNDISTORTED_FIELD_FRACTION * limits.width_px + limits.image_margin_px
+    mv = UNDISTORTED_FIELD_FRACTION * limits.height_px + limits.image_margin_px
+    return (-mu, -mv, limits.width_px + mu, limits.height_px + mv)
+
+
 def parse_keypoints(msg: Msg, limits: WireLimits) -> Envelope[KeypointFrame]:
     """``in/keypoints``: ``frame_stamp_ns`` and ``points: [{id, u, v, depth_m|nil, conf}]`` [px].
 
-    Judged point by point: a well-formed point outside the image (plus ``image_margin_px``) or
-    outside the depth range is dropped and named in ``KeypointFrame.dropped``; the others are
-    kept. A malformed point (missing field, wrong type, non-finite, bad id or confidence) still
-    refuses the whole message: the sender is broken, not the scene.
+    Judged point by point: a well-formed point outside the undistorted field
+    (:func:`keypoint_field`) or outside the depth range is dropped and named in
+    ``KeypointFrame.dropped``; the others are kept. A malformed point (missing field, wrong
+    type, non-finite, bad id or confidence) still refuses the whole message: the sender is
+    broken, not the scene.
     """
     frame_stamp_ns = _uint(msg, "frame_stamp_ns", INT63_MAX)
     raw_points = _list(_get(msg, "points"), "points", MAX_POINTS)
-    u_hi = limits.width_px + limits.image_margin_px
-    v_hi = limits.height_px + limits.image_margin_px
-    lo = -limits.image_margin_px
+    u_lo, v_lo, u_hi, v_hi = keypoint_field(limits)
     points = []
     dropped: list[tuple[str, str]] = []
     seen: set[str] = set()
@@ -210,7 +221,7 @@ def parse_keypoints(msg: Msg, limits: WireLimits) -> Envelope[KeypointFrame]:
         conf = _ranged(_get(p, "conf", where), where + "conf", 0.0, 1.0)
         d = p.get("depth_m")
         depth = None if d is None else _number(d, where + "depth_m")
-        if not (lo <= u <= u_hi and lo <= v <= v_hi):
+        if not (u_lo <= u <= u_hi and v_lo <= v <= v_hi):
             dropped.append((pid, DROP_OUTSIDE_IMAGE))
             continue
         if depth is not None and not limits.min_depth_m <= depth <= limits.max_depth_m:

@@ -51,6 +51,7 @@ from lapctl.wire import (
     encode_target,
     parse_joint_state,
 )
+from lapctl.wire.decode import keypoint_field
 from lapctl.wire.limits import INT63_MAX, MAX_ID_LEN, MAX_POINTS, MAX_TIPS, UINT64_MAX
 
 SETTINGS = settings(max_examples=200, deadline=None,
@@ -90,11 +91,11 @@ def _check_keypoints(env: Envelope[Any], L: WireLimits) -> None:
     assert len(fr.points) <= MAX_POINTS
     ids = [p.id for p in fr.points]
     assert len(set(ids)) == len(ids)
-    m = L.image_margin_px
+    u_lo, v_lo, u_hi, v_hi = keypoint_field(L)
     for p in fr.points:
         assert type(p.id) is str and 0 < len(p.id) <= MAX_ID_LEN
         assert _finite(p.u_px, p.v_px, p.conf)
-        assert -m <= p.u_px <= L.width_px + m and -m <= p.v_px <= L.height_px + m
+        assert u_lo <= p.u_px <= u_hi and v_lo <= p.v_px <= v_hi
         assert 0.0 <= p.conf <= 1.0
         assert p.depth_m is None or (_finite(p.depth_m)
                                      and L.min_depth_m <= p.depth_m <= L.max_depth_m)

@@ -220,8 +220,10 @@ def test_keypoints_refused(limits: WireLimits, points: list[Any], reason: Reject
 
 
 def test_keypoints_partial_frame(limits: WireLimits) -> None:
-    """A point outside the image or the depth range is dropped and named; the others are kept."""
-    pts = [kp(id="a", u=-1.0), kp(id="b", u=700.0, v=400.0), kp(id="c", v=5000.0),
+    """A point outside the undistorted field or the depth range is dropped and named; the others
+    are kept."""
+    w = limits.width_px
+    pts = [kp(id="a", u=-0.5 * w - 1.0), kp(id="b", u=700.0, v=400.0), kp(id="c", v=5000.0),
            kp(id="d", depth_m=0.0), kp(id="e", depth_m=None, u=10.0)]
     env = decode_keypoints(raw(frame_stamp_ns=STAMP, points=pts), limits)
     assert [(k.id, k.u_px, k.v_px) for k in env.body.points] == [("b", 700.0, 400.0), ("e", 10.0, 500.0)]
