@@ -28,6 +28,7 @@ COMMAND_MODULES = [
     "lapctl.commands.eval",
     "lapctl.commands.bench",
     "lapctl.commands.replay",
+    "lapctl.commands.vision",
 ]
 
 
