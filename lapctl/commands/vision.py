@@ -115,7 +115,7 @@ def run_tune(args: argparse.Namespace) -> int:
     if img is None:
         raise ConfigError(f"{args.frame}: not a readable image")
     try:
-        u, v = (int(round(float(x))) for x in args.at.split(","))
+        u, v = (round(float(x)) for x in args.at.split(","))
     except ValueError as e:
         raise ConfigError(f"--at {args.at!r}: give U,V in pixels") from e
     h, w = img.shape[:2]

@@ -65,7 +65,7 @@ class Lens:
         p = np.asarray(pts_px, dtype=np.float64).reshape(-1, 1, 2)
         if p.shape[0] == 0:
             return np.zeros((0, 2))
-        out = cv2.undistortPointsIter(p, self.K, self.dist, None, self.P, self.criteria)
+        out = cv2.undistortPointsIter(p, self.K, self.dist, np.eye(3), self.P, self.criteria)
         return np.asarray(out, dtype=float).reshape(-1, 2)
 
     def distort(self, pts_px: Array) -> Array:

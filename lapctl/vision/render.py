@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -43,7 +44,7 @@ from numpy.typing import NDArray
 from lapctl.vision.lens import Lens
 
 Array = NDArray[np.float64]
-Image = NDArray[np.uint8]
+Image = NDArray[Any]  # uint8 BGR (H, W, 3); cv2 types its results loosely
 _SHIFT = 4
 _ONE = 1 << _SHIFT
 #: Marker colours (BGR at full light), by tool index; the marker detector's default ranges
@@ -195,7 +196,7 @@ class Renderer:
         self.texture = tissue_texture(self.seed, specular=conditions.specular)
         self.tex_m_per_px = tex_m_per_px
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7102]))
-        cw, ch = self.canvas_size
+        _cw, _ch = self.canvas_size
         self._haze: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
         if conditions.smoke > 0.0:
             hz = conditions.smoke * np.clip(0.5 + 0.5 * _noise_field(rng, h, w, (300, 110)),

@@ -20,6 +20,7 @@ as a stall by the node instead of blocking it.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -36,7 +37,7 @@ from lapctl.exceptions import LapctlError
 from lapctl.vision.config import SourceConfig
 
 _log = logging.getLogger("lapctl.vision")
-Image = NDArray[np.uint8]
+Image = NDArray[Any]  # uint8 BGR (H, W, 3); cv2 types its results loosely
 FRAME_SCHEMA = 1
 ENCODINGS = ("bgr8", "rgb8", "mono8", "jpeg", "png")
 
@@ -328,10 +329,8 @@ class ZenohFrameSource(Source):
     def close(self) -> None:
         self._closed.set()
         for ent in (self.sub,):
-            try:
+            with contextlib.suppress(Exception):
                 ent.undeclare()
-            except Exception:
-                pass
         self.session.close()
 
     def describe(self) -> dict[str, Any]:

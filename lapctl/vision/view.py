@@ -40,7 +40,7 @@ def _ts(ns: int) -> fm.Timestamp:
     return fm.Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-def annotations(frame: Any, result: Any) -> fm.ImageAnnotations:
+def frame_annotations(frame: Any, result: Any) -> fm.ImageAnnotations:
     """The detections of ``result`` (and the truth of a rendered ``frame``) in its pixels."""
     pts, texts = [], []
     for d in result.detections:
@@ -56,7 +56,7 @@ def annotations(frame: Any, result: Any) -> fm.ImageAnnotations:
                                        position=fm.Point2(x=d.u_px + r + 4, y=d.v_px),
                                        text=f"{d.id} {d.conf:.2f}{depth}", font_size=16.0,
                                        text_color=_GREEN, background_color=_BG))
-    for tid, t in (frame.truth or {}).items():
+    for _tid, t in (frame.truth or {}).items():
         if getattr(t, "px_distorted", None) is None or not t.in_image:
             continue
         u, v = t.px_distorted
@@ -122,7 +122,7 @@ class VisionView:
                     msg = fm.CompressedImage(timestamp=_ts(frame.capture_ns), frame_id="camera",
                                              data=buf.tobytes(), format="jpeg")
                     self.ch_img.log(msg.encode(), log_time=frame.capture_ns)
-                self.ch_ann.log(annotations(frame, result).encode(), log_time=frame.capture_ns)
+                self.ch_ann.log(frame_annotations(frame, result).encode(), log_time=frame.capture_ns)
                 self.sent += 1
             except Exception as e:  # the view is a diagnostic: say so, never stop the node
                 _log.warning("vision view: %s: %s", type(e).__name__, e)
@@ -144,4 +144,4 @@ def _schema(typ: Any) -> foxglove.Schema:
     return foxglove.Schema(name=s.name, encoding=s.encoding, data=bytes(s.data))
 
 
-__all__ = ["TOPIC_ANNOTATIONS", "TOPIC_IMAGE", "VisionView", "annotations"]
+__all__ = ["TOPIC_ANNOTATIONS", "TOPIC_IMAGE", "VisionView", "frame_annotations"]

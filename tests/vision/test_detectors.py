@@ -98,7 +98,7 @@ def test_suggested_range_finds_the_marker(lens: Lens) -> None:
     """``lapctl vision tune``'s range from one picked pixel selects the marker, not the tissue."""
     r = Renderer(lens, Conditions.named("clean"), seed=4)
     out = r.render(lambda t: [ToolPose("tool1", (0.0, 0.0, 0.08), AX1, 0)], 0.0, 0)
-    u, v = (int(round(x)) for x in out.truth["tool1"].px_distorted)  # type: ignore[union-attr]
+    u, v = (round(x) for x in out.truth["tool1"].px_distorted)  # type: ignore[union-attr]
     lo, hi = suggest_range(out.image, u + 12, v + 10)
     det = load_detector("markers", {"markers": [{"id": "tool1", "hsv_min": lo, "hsv_max": hi,
                                                  "expected_area_px": 6000}]},

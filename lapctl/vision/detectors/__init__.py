@@ -28,7 +28,7 @@ from lapctl.config.models import Strict
 from lapctl.exceptions import ConfigError, LapctlError
 
 GROUP = "lapctl.detectors"
-Image = NDArray[np.uint8]
+Image = NDArray[Any]  # uint8 BGR (H, W, 3); cv2 types its results loosely
 
 
 class DetectorError(LapctlError):
@@ -123,7 +123,7 @@ def load_detector(name: str, options: dict[str, Any], context: DetectorContext) 
         probs = [(f"detector.options.{p}", m) for p, m in validation_problems(e)]
         raise ConfigError(f"detector {name!r}: invalid options", probs) from e
     try:
-        return cls(opts, context)  # type: ignore[no-any-return]
+        return cls(opts, context)
     except (ConfigError, DetectorError):
         raise
     except Exception as e:

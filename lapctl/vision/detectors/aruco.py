@@ -50,7 +50,7 @@ class ArucoDetector(_Base):
     name = "aruco"
     Options = ArucoOptions
 
-    def __init__(self, options: ArucoOptions, context: DetectorContext) -> None:  # type: ignore[override]
+    def __init__(self, options: ArucoOptions, context: DetectorContext) -> None:
         super().__init__(options, context)
         self.opts = options
         if not hasattr(cv2.aruco, options.dictionary):

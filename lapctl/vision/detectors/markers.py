@@ -47,6 +47,9 @@ class MarkerOptions(Strict):
     merge_factor: Annotated[float, Field(gt=0.0, le=5.0)] = 1.0
     # Take the blob's centroid in the undistorted image (the lens's model), not the distorted.
     undistorted_centroid: bool = True
+    # A marker cut by the image's edge is not reported (its centroid is biased inward, and the
+    # tool point may already be outside the image).
+    reject_at_border: bool = True
 
 
 def hsv_mask(hsv: Image, lo: list[int], hi: list[int]) -> Image:
@@ -64,7 +67,7 @@ class MarkerDetector(_Base):
     name = "markers"
     Options = MarkerOptions
 
-    def __init__(self, options: MarkerOptions, context: DetectorContext) -> None:  # type: ignore[override]
+    def __init__(self, options: MarkerOptions, context: DetectorContext) -> None:
         super().__init__(options, context)
         self.opts = options
         k = options.open_px
@@ -114,6 +117,11 @@ class MarkerDetector(_Base):
                                                                 m.expected_area_px)))
             near = [i for i in range(1, n2)
                     if float(np.hypot(*(cen2[i] - cen2[b2]))) <= reach]
+            if self.opts.reject_at_border and any(
+                    st2[i, 0] + x0 <= 0 or st2[i, 1] + y0 <= 0
+                    or st2[i, 0] + st2[i, 2] + x0 >= w or st2[i, 1] + st2[i, 3] + y0 >= h
+                    for i in near):
+                continue  # cut by the image's edge: its centroid is not the marker's centre
             areas = st2[near, cv2.CC_STAT_AREA].astype(float)
             area = float(areas.sum())
             if area < m.min_area_px:
@@ -145,7 +153,7 @@ class MarkerDetector(_Base):
                     continue
                 # Pixel centres are the mask's samples; the contour runs through them.
                 pts = c.reshape(-1, 1, 2).astype(np.float64) + np.array(origin, float)
-                n = cv2.undistortPointsIter(pts, K, dist, None, None, crit).reshape(-1, 2)
+                n = cv2.undistortPointsIter(pts, K, dist, np.eye(3), np.eye(3), crit).reshape(-1, 2)
                 mo = cv2.moments(n.astype(np.float32))
                 m00 += mo["m00"]
                 m10 += mo["m10"]
@@ -169,7 +177,7 @@ def suggest_range(image: Image, u: int, v: int, radius_px: int = 6,
     # The hue's circular median: centre the hues on the first sample's, then take the median.
     h0 = int(hsv[0, 0])
     dh = ((hsv[:, 0] - h0 + 90) % 180) - 90
-    hue = int(round(h0 + float(np.median(dh)))) % 180
+    hue = round(h0 + float(np.median(dh))) % 180
     sat, val = (int(np.median(hsv[:, i])) for i in (1, 2))
     lo = [(hue - spread[0]) % 180, max(0, sat - spread[1]), max(0, val - spread[2])]
     hi = [(hue + spread[0]) % 180, min(255, sat + spread[1]), min(255, val + spread[2])]

@@ -55,7 +55,7 @@ class OnnxDetector(_Base):
     name = "onnx"
     Options = OnnxOptions
 
-    def __init__(self, options: OnnxOptions, context: DetectorContext) -> None:  # type: ignore[override]
+    def __init__(self, options: OnnxOptions, context: DetectorContext) -> None:
         super().__init__(options, context)
         self.opts = options
         try:
