@@ -9,6 +9,10 @@ The file is what ``gp.offline_samples_path`` names for the daemon to load.
 recording's ``in/joint_state``, or a CSV with one joint state per row), intersects the shaft
 lines in the least-squares sense (:mod:`lapctl.kinematics.pivot`), prints the residual and the
 conditioning, and writes a ``[robot.trocar]`` fragment with ``p_in_base_m``.
+
+``camera`` and ``hand-eye`` (:mod:`lapctl.vision.calibrate`, docs/vision.md section 9): the lens's
+intrinsics and distortion from target views (a ``[lens]`` and ``[camera]`` fragment), and
+``camera_in_flange_*`` from flange poses and target views (a ``[camera]`` fragment).
 """
 
 from __future__ import annotations
@@ -20,19 +24,24 @@ import sys
 import numpy as np
 
 NAME = "calibrate"
-HELP = ("record GP offline samples with a small excitation (gp), or estimate the trocar point "
-        "from pivots (trocar)")
+HELP = ("record GP offline samples with a small excitation (gp), estimate the trocar point "
+        "from pivots (trocar), the lens from target views (camera) or camera_in_flange from "
+        "flange poses and target views (hand-eye)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", nargs="?", choices=("gp", "trocar"), default="gp",
-                   help="gp (default): GP offline samples; trocar: the trocar point")
+    from lapctl.vision.calibrate import add_arguments as add_vision_arguments
+
+    p.add_argument("what", nargs="?", choices=("gp", "trocar", "camera", "hand-eye"),
+                   default="gp", help="gp (default): GP offline samples; trocar: the trocar "
+                   "point; camera: intrinsics and distortion; hand-eye: camera_in_flange")
     p.add_argument("--config", help="config (default: the embedded configs/sim.toml)")
     p.add_argument("--out", required=True,
                    help="gp: output .npz file (lapctl-gp-offline format); trocar: output .toml "
-                   "fragment")
+                   "fragment; camera/hand-eye: output .toml fragment, and a .png beside it")
     p.add_argument("--joints", help="trocar: joint states while pivoting (.mcap recording(s) "
-                   "directory or file, or .csv with one state per row)")
+                   "directory or file, or .csv with one state per row); hand-eye: the recording "
+                   "of the stations")
     p.add_argument("--min-eigenvalue", type=float, default=None,
                    help="trocar: smallest accepted eigenvalue of the normalized line matrix "
                    "(default 3e-3, about 3 deg of spread)")
@@ -45,11 +54,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sim adapter only: the scenario to calibrate in (default: "
                    "calibration-still, the instrument held still)")
     p.add_argument("--log-level", default="INFO")
+    add_vision_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.what == "trocar":
         return run_trocar(args)
+    if args.what in ("camera", "hand-eye"):
+        from lapctl.vision.calibrate import run as run_vision
+
+        return run_vision(args)
     return run_gp(args)
 
 
