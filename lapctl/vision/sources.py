@@ -137,7 +137,11 @@ class CaptureSource(Source):
 
     def read(self) -> Frame:
         ok = self.cap.grab()
+        # Both clocks at one instant: the buffer's CLOCK_MONOTONIC stamp is mapped onto the
+        # wall clock through this pair (taken after retrieve(), the decode time would count
+        # as age: the stamps came out 3-9 ms early).
         now = time.time_ns()
+        now_mono = time.monotonic_ns()
         if not ok:
             if self.cfg.kind == "file":
                 if self.frame_count and self.index < self.frame_count - 1:
@@ -164,8 +168,7 @@ class CaptureSource(Source):
                 cap_ns = now
         elif self.cfg.kind == "v4l2":
             ts_ms = float(self.cap.get(cv2.CAP_PROP_POS_MSEC))
-            mono = time.monotonic_ns()
-            age = mono - round(ts_ms * 1e6)
+            age = now_mono - round(ts_ms * 1e6)
             if 0 <= age < 1_000_000_000:
                 cap_ns = now - age
                 self.stamp_source = "v4l2-buffer"

@@ -158,7 +158,7 @@ def test_fronto_parallel_views_are_refused(checker: ViewRenderer, tmp_path: Path
     plain = calibrate_camera([v for v in views if v is not None], SIZE, check=False)
     # What the refusal prevents: a focal length far off, at a residual that looks perfect.
     assert abs(plain.K[0, 0] / 1050.0 - 1.0) > 0.05 and plain.rms_px < 0.15
-    with pytest.raises(CalibrationError, match="fronto-parallel.*Add views: tilt the board"):
+    with pytest.raises(CalibrationError, match=r"fronto-parallel.*Add views: tilt the board"):
         calibrate_camera([v for v in views if v is not None], SIZE)
     d = tmp_path / "fronto"
     d.mkdir()
@@ -358,13 +358,13 @@ def test_rotations_about_one_axis_are_refused(checker: ViewRenderer, cfg: Lapctl
     vv = [v for v in views if v is not None]
     # Plain OpenCV: far off, with residuals that look fine.
     plain = calibrate_hand_eye(F, vv, K_TRUE, DIST_TRUE, method="tsai", check=False)
-    mm, deg = _distance(X_TRUE, plain.T_camera_in_flange)
+    mm, _ = _distance(X_TRUE, plain.T_camera_in_flange)
     assert mm > 20.0 and plain.residual_mm[0] < 0.5 and plain.reprojection_rms_px < 1.0
     # The axis named is the camera's optical axis seen in the flange frame.
     axis = X_TRUE[:3, :3] @ np.array([0.0, 0.0, 1.0])
     spread, weak = rotation_spread(F)
     assert spread < 1.0 and abs(float(weak @ axis)) > 0.99
-    with pytest.raises(CalibrationError, match="rotate about one axis only.*Add stations"):
+    with pytest.raises(CalibrationError, match=r"rotate about one axis only.*Add stations"):
         calibrate_hand_eye(F, vv, K_TRUE, DIST_TRUE)
 
 
