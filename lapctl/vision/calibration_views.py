@@ -189,12 +189,14 @@ def _look_at(eye: Array, centre: Array, up_hint: Array) -> Array:
 def hand_eye_stations(r: ViewRenderer, T_camera_in_flange: Array, T_target_in_base: Array,
                       n: int = 12, seed: int = 0, degenerate: bool = False,
                       distance_m: tuple[float, float] = (0.09, 0.13),
-                      tilt_deg: tuple[float, float] = (12.0, 30.0)) -> tuple[Array, Array]:
+                      tilt_deg: tuple[float, float] = (12.0, 30.0),
+                      wobble_deg: float = 0.0) -> tuple[Array, Array]:
     """``(T_flange_in_base (n, 4, 4), T_target_in_camera (n, 4, 4))`` of ``n`` stations as the
     docs recommend: the camera looking at the fixed target from directions ``tilt_deg`` off its
     normal turning by the golden angle, rolled up to 45 degrees about its axis, the whole board
     in view. ``degenerate``: every station rolls about one line (the scope turned about its
-    shaft over the board), the motion plain OpenCV solves wrongly without complaint."""
+    shaft over the board), the motion plain OpenCV solves wrongly without complaint; with
+    ``wobble_deg`` its view direction also tilts by up to that much (a nearly degenerate set)."""
     rng = np.random.default_rng(seed)
     tg = r.target
     Tb = np.asarray(T_target_in_base, float)
@@ -211,7 +213,10 @@ def hand_eye_stations(r: ViewRenderer, T_camera_in_flange: Array, T_target_in_ba
         k += 1
         if degenerate:
             d = rng.uniform(*distance_m)
-            eye = centre + d * normal
+            az = rng.uniform(0.0, 2.0 * math.pi)
+            wob = math.radians(rng.uniform(-wobble_deg, wobble_deg))
+            eye = centre + d * (math.cos(wob) * normal + math.sin(wob) * (
+                math.cos(az) * e1 + math.sin(az) * e2))
             C = _look_at(eye, centre, e2)
             roll = math.radians(-60.0 + 120.0 * len(F) / max(n - 1, 1))
             C[:3, :3] = C[:3, :3] @ rotation_about(np.array([0.0, 0.0, 1.0]), roll)

@@ -421,19 +421,6 @@ class Renderer:
         return 1.0 - hidden / area
 
 
-def board_image(cols: int, rows: int, square_px: int = 80, margin_px: int = 80) -> Image:
-    """A checkerboard (``cols`` x ``rows`` squares) as a grey BGR image with a white margin."""
-    w = cols * square_px + 2 * margin_px
-    h = rows * square_px + 2 * margin_px
-    img = np.full((h, w), 255, np.uint8)
-    for r in range(rows):
-        for c in range(cols):
-            if (r + c) % 2 == 0:
-                y, x = margin_px + r * square_px, margin_px + c * square_px
-                img[y : y + square_px, x : x + square_px] = 0
-    return np.asarray(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
-
-
 def render_plane_view(lens: Lens, texture: Image, m_per_px: float, T_target_in_camera: Array,
                       background: int = 90, noise_std: float = 1.5, seed: int = 0) -> Image:
     """The distorted view of a planar ``texture`` (pixel (0, 0) at the target frame's origin,
@@ -467,7 +454,6 @@ __all__ = [
     "Renderer",
     "ToolPose",
     "ToolTruth",
-    "board_image",
     "render_plane_view",
     "tissue_texture",
 ]
