@@ -33,6 +33,7 @@ AX2 = tuple(np.array([0.6, -0.75, -0.2]) / np.linalg.norm([0.6, -0.75, -0.2]))
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--no-latency", action="store_true", help="skip the latency part")
     a = ap.parse_args()
     vcfg, _ = load_vision_config("lapctl:vision/sim.toml")
     cfg = load_config(packaged_file("sim-node.toml"))
@@ -46,6 +47,7 @@ def main() -> None:
                                             else cond), seed=1)
         errs, found, inimg, false_pos, occluded = [], 0, 0, 0, 0
         occ_errs: list[float] = []
+        render_ms: list[float] = []
         occ_found = 0
         for k in range(a.frames):
             if cond == "exit":
@@ -67,7 +69,9 @@ def main() -> None:
                 return [ToolPose("tool1", (float(x[0]), float(x[1]), float(x[2])), AX, 0),
                         *extra]
 
+            t_r = time.perf_counter()
             out = r.render(tools, 0.0, k)
+            render_ms.append((time.perf_counter() - t_r) * 1e3)
             tr = out.truth["tool1"]
             ds = [d for d in det.detect(out.image) if d.id == "tool1"]
             if not tr.in_image:
@@ -92,10 +96,15 @@ def main() -> None:
               f"err p50 {np.percentile(e, 50):5.2f} p95 {np.percentile(e, 95):5.2f} "
               f"max {e.max():6.2f} px  occluded {occluded}  out-of-image detections "
               f"{false_pos}")
+        rm = np.array(render_ms)
+        print(f"{'':10s} render p50 {np.percentile(rm, 50):.1f} ms, p99 "
+              f"{np.percentile(rm, 99):.1f} ms, load {os.getloadavg()[0]:.1f}")
         if occ_errs:
             o = np.array(occ_errs)
             print(f"{'':10s} partly occluded: detected {occ_found}/{occluded}, err p50 "
                   f"{np.percentile(o, 50):5.2f} p95 {np.percentile(o, 95):5.2f} px")
+    if a.no_latency:
+        return
     # Latency of the node's per-frame work at 30 and 60 fps.
     r = Renderer(lens, Conditions.named("specular"), seed=2)
     imgs = [r.render(lambda t, k=k: [ToolPose("tool1", (0.001 * k, 0.0, 0.08), AX, 0),

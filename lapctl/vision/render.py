@@ -9,21 +9,26 @@ subpixel precision (``shift`` bits, anti-aliased), warps a plane's texture by it
 applies the lens with ``cv2.remap``; MuJoCo's or pyrender's offscreen rendering needs an OpenGL
 context (EGL/OSMesa) that a headless CI machine may lack, and brings nothing the tests use.
 
-Formation of one frame (:meth:`Renderer.render`):
+Formation of one frame (:meth:`Renderer.render`), drawn straight into the distorted image:
 
-1. a pinhole canvas of ``[camera]`` covering the whole undistorted field (the periphery of a
-   barrel lens lies beyond ``[0, W] x [0, H]``);
-2. the tissue: a procedurally generated texture (seeded: base colour, low-frequency mottling,
-   vessels, wet glints when ``specular``) on a plane, warped by the plane's homography, darker
-   with distance (the light is at the scope);
-3. the instruments, far to near (so a near shaft hides what is behind it): a shaded cylinder
+1. the tissue: a procedurally generated texture (seeded: base colour, low-frequency mottling,
+   vessels, wet glints when ``specular``) on a plane, sampled once per image pixel through the
+   lens (each pixel's undistorted position, on a 4 px grid interpolated linearly, then the
+   plane's homography), darker with distance (the light is at the scope);
+2. the instruments, far to near (so a near shaft hides what is behind it): a shaded cylinder
    (shaft), the coloured marker band around the tool point, two jaws beyond it, and the specular
-   line of the coaxial light along the cylinder's centre line;
-4. motion blur: the instruments are drawn at ``blur_samples`` instants over the exposure,
-   centred on the capture time, and averaged;
-5. smoke: a seeded low-frequency haze blended in with ``smoke`` as its largest opacity;
-6. the lens: ``cv2.remap`` through the calibrated distortion (:class:`lapctl.vision.lens.Lens`),
-   a vignette, and sensor noise (seeded per frame).
+   line of the coaxial light along the cylinder's centre line; each strip's centre line is
+   clipped to the undistorted field, its outline's edges cut every 16 px, distorted exactly
+   (``cv2.projectPoints``) and filled anti-aliased;
+3. motion blur: the instruments are drawn at ``blur_samples`` instants over the exposure,
+   centred on the capture time, each on a copy of the tissue over their footprint only, and
+   the instants averaged;
+4. smoke: a seeded low-frequency haze blended in with ``smoke`` as its largest opacity;
+5. a vignette and sensor noise (seeded per frame).
+
+(Until session 5 the scene was drawn on a pinhole canvas covering the whole undistorted field
+and the lens applied by one ``cv2.remap`` of it: 1768 x 1416 px drawn and remapped per frame, per
+blur sample for the drawing. ``tests/vision/test_render.py`` compares the two.)
 
 Ground truth per tool: the tool point's pixel in ``[camera]`` (undistorted) and in the
 distorted image, whether it is in the image, and the fraction of its marker band not hidden by
@@ -47,6 +52,8 @@ Array = NDArray[np.float64]
 Image = NDArray[Any]  # uint8 BGR (H, W, 3); cv2 types its results loosely
 _SHIFT = 4
 _ONE = 1 << _SHIFT
+_GRID_PX = 4     # the tissue's lens grid [px]
+_EDGE_PX = 16.0  # an outline's edges are cut this often before the lens bends them [canvas px]
 #: Marker colours (BGR at full light), by tool index; the marker detector's default ranges
 #: (``lapctl.vision.sim.MARKER_RANGES``) are these hues.
 MARKER_BGR = ((40, 200, 30), (230, 120, 20), (20, 210, 230), (200, 40, 200))
@@ -190,9 +197,15 @@ class Renderer:
         self.Pc = lens.P.copy()
         self.Pc[0, 2] += self.off[0]
         self.Pc[1, 2] += self.off[1]
-        mx, my = lens.undistort_maps()
-        self.map_x = (mx + self.off[0]).astype(np.float32)
-        self.map_y = (my + self.off[1]).astype(np.float32)
+        # Where each image pixel's ray lies on the canvas, on the grid cv2.resize interpolates
+        # from (sample i at pixel (i + 0.5) * W / gw - 0.5): the tissue's sampling positions.
+        gw, gh = -(-w // _GRID_PX), -(-h // _GRID_PX)
+        gx = (np.arange(gw) + 0.5) * (w / gw) - 0.5
+        gy = (np.arange(gh) + 0.5) * (h / gh) - 0.5
+        pts = np.c_[np.tile(gx, gh), np.repeat(gy, gw)]
+        und = lens.undistort(pts) + np.asarray(self.off, float)
+        self._grid_x = und[:, 0].reshape(gh, gw)
+        self._grid_y = und[:, 1].reshape(gh, gw)
         self.texture = tissue_texture(self.seed, specular=conditions.specular)
         self.tex_m_per_px = tex_m_per_px
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7102]))
@@ -238,10 +251,10 @@ class Renderer:
             b = b + (a - b) * (NEAR_M - zb) / (za - zb)
         return a, b
 
-    def _quad(self, a: Array, b: Array, radius_m: float, frac0: float = -1.0,
-              frac1: float = 1.0) -> NDArray[np.int32] | None:
-        """The projected outline of the cylinder a-b between the lateral fractions ``frac0`` and
-        ``frac1`` of its radius (shifted int32 points for cv2 fill), or None when behind."""
+    def _quad_pts(self, a: Array, b: Array, radius_m: float, frac0: float = -1.0,
+                  frac1: float = 1.0) -> Array | None:
+        """(4, 2) the projected outline [canvas px] of the cylinder a-b between the lateral
+        fractions ``frac0`` and ``frac1`` of its radius, or None when behind."""
         seg = self._segment(a, b)
         if seg is None:
             return None
@@ -258,39 +271,110 @@ class Renderer:
                         pb + perp * fb * frac1, pb + perp * fb * frac0])
         if not np.all(np.isfinite(pts)) or np.abs(pts).max() > 1e5:
             return None
-        return np.round(pts * _ONE).astype(np.int32)
+        return pts
 
-    def _fill(self, img: Image, quad: NDArray[np.int32] | None, bgr: tuple[float, ...]) -> None:
-        if quad is not None:
-            cv2.fillConvexPoly(img, quad, tuple(float(c) for c in bgr), cv2.LINE_AA, _SHIFT)
+    def _quad(self, a: Array, b: Array, radius_m: float, frac0: float = -1.0,
+              frac1: float = 1.0) -> NDArray[np.int32] | None:
+        """:meth:`_quad_pts` as shifted int32 points for a cv2 fill on the canvas."""
+        pts = self._quad_pts(a, b, radius_m, frac0, frac1)
+        return None if pts is None else np.round(pts * _ONE).astype(np.int32)
+
+    def _to_image(self, prims: list[tuple[Array, Array, float, float, float, tuple[float, ...]]]
+                  ) -> list[tuple[NDArray[np.int32], tuple[float, ...]]]:
+        """Cylinder strips ``(a, b, radius_m, frac0, frac1, bgr)`` (as :meth:`_quad_pts`) ->
+        shifted int32 outlines in the distorted image, all at once: the centre line clipped to
+        the near plane and to the canvas (the undistorted field, where the lens model holds;
+        the width, linear in 1/z, linear along it on screen), the edges cut every
+        ``_EDGE_PX``, distorted exactly in one ``cv2.projectPoints`` call."""
+        if not prims:
+            return []
+        A = np.array([p[0] for p in prims], float)
+        B = np.array([p[1] for p in prims], float)
+        rad = np.array([p[2] for p in prims], float)
+        f0 = np.array([p[3] for p in prims], float)
+        f1 = np.array([p[4] for p in prims], float)
+        za, zb = A[:, 2], B[:, 2]
+        ok = (za >= NEAR_M) | (zb >= NEAR_M)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = np.where(za < NEAR_M, (NEAR_M - za) / (zb - za), 0.0)
+            tb = np.where(zb < NEAR_M, (NEAR_M - zb) / (za - zb), 0.0)
+        A2 = A + (B - A) * ta[:, None]
+        B2 = B + (A - B) * tb[:, None]
+        A, B = np.where(ok[:, None], A2, A), np.where(ok[:, None], B2, B)
+        qa, qb = A @ self.Pc.T, B @ self.Pc.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pa, pb = qa[:, :2] / qa[:, 2:3], qb[:, :2] / qb[:, 2:3]
+            wa = self.Pc[0, 0] * rad / A[:, 2]
+            wb = self.Pc[0, 0] * rad / B[:, 2]
+        d = pb - pa
+        n = np.hypot(d[:, 0], d[:, 1])
+        ok &= np.isfinite(n) & (n > 1e-6) & np.isfinite(wa) & np.isfinite(wb)
+        # Liang-Barsky: the part of pa + s d inside the canvas widened by the strip's width.
+        cw, ch = self.canvas_size
+        m = np.maximum(wa, wb)
+        s0, s1 = np.zeros(len(A)), np.ones(len(A))
+        for dk, pk, lo, hi in ((d[:, 0], pa[:, 0], -m, cw + m), (d[:, 1], pa[:, 1], -m, ch + m)):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t_lo, t_hi = (lo - pk) / dk, (hi - pk) / dk
+            inside = (pk >= lo) & (pk <= hi)
+            par = np.abs(dk) < 1e-12
+            ok &= ~par | inside
+            e0 = np.where(par, -np.inf, np.minimum(t_lo, t_hi))
+            e1 = np.where(par, np.inf, np.maximum(t_lo, t_hi))
+            s0, s1 = np.maximum(s0, e0), np.minimum(s1, e1)
+        ok &= s1 > s0
+        idx = np.nonzero(ok)[0]
+        if len(idx) == 0:
+            return []
+        perp = np.c_[-d[idx, 1], d[idx, 0]] / n[idx, None]
+        ea = pa[idx] + s0[idx, None] * d[idx]
+        eb = pa[idx] + s1[idx, None] * d[idx]
+        va = (wa[idx] + s0[idx] * (wb[idx] - wa[idx]))[:, None]
+        vb = (wa[idx] + s1[idx] * (wb[idx] - wa[idx]))[:, None]
+        corners = np.stack([ea + perp * va * f0[idx, None], ea + perp * va * f1[idx, None],
+                            eb + perp * vb * f1[idx, None], eb + perp * vb * f0[idx, None]],
+                           axis=1)                                   # (K, 4, 2)
+        P = corners.reshape(-1, 2)
+        Q = np.roll(corners, -1, axis=1).reshape(-1, 2)
+        segs = np.maximum(1, np.ceil(np.hypot(*(Q - P).T) / _EDGE_PX)).astype(int)
+        e = np.repeat(np.arange(len(P)), segs)
+        local = np.arange(len(e)) - np.repeat(np.cumsum(segs) - segs, segs)
+        dense = P[e] + (Q - P)[e] * (local / segs[e])[:, None]
+        dist = self.lens.distort(dense - np.asarray(self.off, float))
+        q = np.round(dist * _ONE).astype(np.int32)
+        per_quad = segs.reshape(-1, 4).sum(axis=1)
+        parts = np.split(q, np.cumsum(per_quad)[:-1])
+        return [(part, prims[i][5]) for part, i in zip(parts, idx, strict=True)]
 
     def _light(self, z_m: float) -> float:
         """Brightness of a surface at depth z (the light is at the scope), 1 at 8 cm."""
         return float(np.clip((0.08 / max(z_m, 1e-3)) ** 1.2, 0.35, 1.6))
 
-    # ------------------------------------------------------------------ drawing
-
-    def _draw_tool(self, img: Image, tool: ToolPose) -> None:
+    def _tool_prims(self, tool: ToolPose
+                    ) -> list[tuple[Array, Array, float, float, float, tuple[float, ...]]]:
+        """The instrument as cylinder strips ``(a, b, radius_m, frac0, frac1, bgr)``, in
+        drawing order (see :meth:`_quad_pts`)."""
         p = np.asarray(tool.point_m, dtype=float)
         ax = np.asarray(tool.axis, dtype=float)
         ax = ax / np.linalg.norm(ax)
         far = p + ax * 0.40                       # the shaft toward the port (clipped)
         band0, band1 = p - ax * BAND_HALF_M, p + ax * BAND_HALF_M
         lum = self._light(p[2])
+        out: list[tuple[Array, Array, float, float, float, tuple[float, ...]]] = []
         # Shaft: dark grey, shaded in strips (a cylinder lit from the camera).
         strips = 6
         for i in range(strips):
             f0, f1 = -1.0 + 2.0 * i / strips, -1.0 + 2.0 * (i + 1) / strips
             shade = math.sqrt(max(0.0, 1.0 - (0.5 * (f0 + f1)) ** 2))
             g = (25.0 + 60.0 * shade) * lum
-            self._fill(img, self._quad(band1, far, SHAFT_RADIUS_M, f0, f1), (g, g, g * 1.05))
+            out.append((band1, far, SHAFT_RADIUS_M, f0, f1, (g, g, g * 1.05)))
         # Marker band, shaded the same way, in its colour.
         col = np.array(MARKER_BGR[tool.colour % len(MARKER_BGR)], dtype=float)
         for i in range(strips):
             f0, f1 = -1.0 + 2.0 * i / strips, -1.0 + 2.0 * (i + 1) / strips
             shade = 0.55 + 0.45 * math.sqrt(max(0.0, 1.0 - (0.5 * (f0 + f1)) ** 2))
-            self._fill(img, self._quad(band0, band1, SHAFT_RADIUS_M * 1.02, f0, f1),
-                       tuple(np.clip(col * shade * lum, 0, 255)))
+            out.append((band0, band1, SHAFT_RADIUS_M * 1.02, f0, f1,
+                        tuple(float(c) for c in np.clip(col * shade * lum, 0, 255))))
         # Jaws: two tapered metal blades beyond the band.
         tip = p - ax * (BAND_HALF_M + JAW_LENGTH_M)
         side = np.cross(ax, np.array([0.0, 0.0, 1.0]))
@@ -299,16 +383,43 @@ class Renderer:
         for sgn in (-1.0, 1.0):
             root = band0 - ax * 0.0008 + side * sgn * SHAFT_RADIUS_M * 0.5
             end = tip + side * sgn * SHAFT_RADIUS_M * 1.6
-            quad = self._quad(root, end, SHAFT_RADIUS_M * 0.45)
             g = 150.0 * lum
-            self._fill(img, quad, (g, g, g * 1.02))
+            out.append((root, end, SHAFT_RADIUS_M * 0.45, -1.0, 1.0, (g, g, g * 1.02)))
         if self.cond.specular:
             # The coaxial light's specular line along the cylinder's centre, shaft and band.
-            self._fill(img, self._quad(band0, far, SHAFT_RADIUS_M, -0.12, 0.12),
-                       (245.0, 245.0, 250.0))
+            out.append((band0, far, SHAFT_RADIUS_M, -0.12, 0.12, (245.0, 245.0, 250.0)))
+        return out
+
+    def _image_polys(self, tools: list[ToolPose]
+                     ) -> list[tuple[NDArray[np.int32], tuple[float, ...]]]:
+        """The instruments' outlines in the distorted image, far to near (drawing order)."""
+        prims: list[tuple[Array, Array, float, float, float, tuple[float, ...]]] = []
+        for tool in self._far_to_near(tools):
+            prims += self._tool_prims(tool)
+        return self._to_image(prims)
+
+    @staticmethod
+    def _fill_polys(img: Image, polys: list[tuple[NDArray[np.int32], tuple[float, ...]]],
+                    offset: tuple[int, int] = (0, 0)) -> None:
+        """Fill ``polys`` into ``img``, ``offset`` the image's origin in the frame [px]."""
+        sh = np.array(offset, np.int32) * _ONE
+        for q, col in polys:
+            cv2.fillPoly(img, [q - sh], col, cv2.LINE_AA, _SHIFT)
+
+    def _footprint(self, polys: list[tuple[NDArray[np.int32], tuple[float, ...]]]
+                   ) -> tuple[int, int, int, int] | None:
+        """``(x0, y0, x1, y1)`` of ``polys`` in the distorted image (2 px margin), or None."""
+        if not polys:
+            return None
+        allp = np.concatenate([p for p, _ in polys]).astype(float) / _ONE
+        w, h = self.lens.size
+        x0, y0 = np.floor(allp.min(axis=0)).astype(int) - 2
+        x1, y1 = np.ceil(allp.max(axis=0)).astype(int) + 3
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        return None if x1 <= x0 or y1 <= y0 else (int(x0), int(y0), int(x1), int(y1))
 
     def _tissue(self, T_camera_in_base: Array | None) -> Image:
-        cw, ch = self.canvas_size
+        """The lit tissue plane as the lens sees it (distorted image, BGR)."""
         pl = self.plane
         if pl is None or T_camera_in_base is None:
             # A fronto-parallel plane at tissue_depth_m centred on the axis.
@@ -321,11 +432,15 @@ class Renderer:
         m = self.tex_m_per_px
         c = self.texture.shape[0] / 2.0
         S = np.array([[m, 0.0, -c * m], [0.0, m, -c * m], [0.0, 0.0, 1.0]])
-        # The tissue is smooth at the canvas's scale: warp at half resolution, then upsample.
-        H = np.diag([0.5, 0.5, 1.0]) @ Hp @ S
-        half = cv2.warpPerspective(self.texture, H, ((cw + 1) // 2, (ch + 1) // 2),
-                                   flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        img = cv2.resize(half, (cw, ch), interpolation=cv2.INTER_LINEAR)
+        G = np.linalg.inv(Hp @ S)                 # canvas px -> texture px
+        gx, gy = self._grid_x, self._grid_y
+        z = G[2, 0] * gx + G[2, 1] * gy + G[2, 2]
+        tx = ((G[0, 0] * gx + G[0, 1] * gy + G[0, 2]) / z).astype(np.float32)
+        ty = ((G[1, 0] * gx + G[1, 1] * gy + G[1, 2]) / z).astype(np.float32)
+        w, h = self.lens.size
+        mx = cv2.resize(tx, (w, h), interpolation=cv2.INTER_LINEAR)
+        my = cv2.resize(ty, (w, h), interpolation=cv2.INTER_LINEAR)
+        img = cv2.remap(self.texture, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         depth = float((R.T @ (pl.origin - o))[2])
         return np.asarray(cv2.convertScaleAbs(img, alpha=self._light(depth)))
 
@@ -334,25 +449,27 @@ class Renderer:
         """The frame captured at ``t_s`` (exposure centred on it). ``tools_at(t)`` gives the
         instruments at an instant; ``T_camera_in_base`` places the tissue plane (None: a
         fronto-parallel plane at ``tissue_depth_m``)."""
-        bg = self._tissue(T_camera_in_base)
+        out = self._tissue(T_camera_in_base)
         c = self.cond
         n = c.blur_samples if c.exposure_s > 0.0 else 1
-        times = [t_s] if n == 1 else list(t_s + c.exposure_s * (np.arange(n) / (n - 1) - 0.5))
         if n == 1:
-            img = bg.copy()
-            for tool in self._far_to_near(tools_at(t_s)):
-                self._draw_tool(img, tool)
-            canvas = img
+            self._fill_polys(out, self._image_polys(tools_at(t_s)))
         else:
-            acc = np.zeros(bg.shape, np.float32)
-            for t in times:
-                img = bg.copy()
-                for tool in self._far_to_near(tools_at(t)):
-                    self._draw_tool(img, tool)
-                cv2.accumulate(img, acc)
-            canvas = cv2.convertScaleAbs(acc, alpha=1.0 / n)
-        out = cv2.remap(canvas, self.map_x, self.map_y, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE)
+            times = list(t_s + c.exposure_s * (np.arange(n) / (n - 1) - 0.5))
+            samples = [self._image_polys(tools_at(t)) for t in times]
+            boxes = [b for b in (self._footprint(q) for q in samples) if b is not None]
+            if boxes:
+                # Only the instruments' footprint changes over the exposure: each instant is
+                # drawn on a copy of the tissue there, and the instants averaged.
+                x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+                x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+                roi = out[y0:y1, x0:x1]
+                acc = np.zeros(roi.shape, np.float32)
+                for q in samples:
+                    layer = roi.copy()
+                    self._fill_polys(layer, q, offset=(x0, y0))
+                    cv2.accumulate(layer, acc)
+                out[y0:y1, x0:x1] = cv2.convertScaleAbs(acc, alpha=1.0 / n)
         if self._haze is not None:
             keep, add = self._haze
             out = cv2.convertScaleAbs(cv2.add(cv2.multiply(out.astype(np.float32), keep), add))
