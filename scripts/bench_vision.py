@@ -5,7 +5,8 @@ error against the renderer's truth in [camera] pixels (p50/p95) and the detectio
 in the image; frames with the tip outside the image must give no detection (exit).
 Latency: pre-rendered frames offered at 30 and 60 fps to the node's per-frame work (detector,
 undistortion, encoding), capture stamp = the offer time: capture -> encoded (p50/p99).
-Usage: python scripts/bench_vision.py [--frames N]
+Usage: python scripts/bench_vision.py [--frames N] [--conditions exit,...] [--no-cut-rule]
+[--no-latency]
 """
 
 from __future__ import annotations
@@ -34,15 +35,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--no-latency", action="store_true", help="skip the latency part")
+    ap.add_argument("--conditions", default="clean,specular,blur,smoke,occlusion,exit",
+                    help="comma-separated conditions to run")
+    ap.add_argument("--no-cut-rule", action="store_true",
+                    help="never report a marker cut by the image's edge (the rule before)")
     a = ap.parse_args()
     vcfg, _ = load_vision_config("lapctl:vision/sim.toml")
     cfg = load_config(packaged_file("sim-node.toml"))
     lens = Lens.from_config(vcfg.lens, cfg.camera, vcfg.undistort)
-    det = load_detector("markers", vcfg.detector.options,
-                        DetectorContext(lens.K, lens.dist, lens.size))
+    opts = dict(vcfg.detector.options)
+    if a.no_cut_rule:
+        opts["band_length_over_width"] = None
+    det = load_detector("markers", opts, DetectorContext(lens.K, lens.dist, lens.size))
     print(f"load {os.getloadavg()[0]:.1f}")
     rng = np.random.default_rng(0)
-    for cond in ("clean", "specular", "blur", "smoke", "occlusion", "exit"):
+    for cond in a.conditions.split(","):
         r = Renderer(lens, Conditions.named("specular" if cond in ("occlusion", "exit")
                                             else cond), seed=1)
         errs, found, inimg, false_pos, occluded = [], 0, 0, 0, 0

@@ -74,6 +74,10 @@ class SourceConfig(Strict):
     seed: int | None = None
     # sim: render conditions (lapctl.vision.render.Conditions field names).
     conditions: dict[str, Any] = Field(default_factory=dict)
+    # sim: render in a process of its own, the frame handed back through shared memory (the
+    # plant's 100 Hz thread then never waits for the renderer's Python parts). No gain measured
+    # on 2 shared cores (docs/vision.md section 8), so off by default.
+    render_process: bool = False
 
 
 class DetectorConfig(Strict):

@@ -26,7 +26,7 @@ Formation of one frame (:meth:`Renderer.render`), drawn straight into the distor
 4. smoke: a seeded low-frequency haze blended in with ``smoke`` as its largest opacity;
 5. a vignette and sensor noise (seeded per frame).
 
-(Until session 5 the scene was drawn on a pinhole canvas covering the whole undistorted field
+(Before, the scene was drawn on a pinhole canvas covering the whole undistorted field
 and the lens applied by one ``cv2.remap`` of it: 1768 x 1416 px drawn and remapped per frame, per
 blur sample for the drawing. ``tests/vision/test_render.py`` compares the two.)
 
@@ -132,6 +132,14 @@ JAW_LENGTH_M = 0.009
 NEAR_M = 0.008
 
 
+def exposure_times(cond: Conditions, t_s: float) -> list[float]:
+    """The instants [s] a frame captured at ``t_s`` is drawn at (its exposure, centred)."""
+    n = cond.blur_samples if cond.exposure_s > 0.0 else 1
+    if n == 1:
+        return [float(t_s)]
+    return [float(t) for t in t_s + cond.exposure_s * (np.arange(n) / (n - 1) - 0.5)]
+
+
 def _noise_field(rng: np.random.Generator, h: int, w: int, scales: tuple[int, ...]) -> Array:
     """Seeded smooth noise in [-1, 1] (h, w): blurred white noise at several scales."""
     acc = np.zeros((h, w), np.float32)
@@ -210,12 +218,14 @@ class Renderer:
         self.tex_m_per_px = tex_m_per_px
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7102]))
         _cw, _ch = self.canvas_size
-        self._haze: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
+        self._haze: tuple[NDArray[np.uint8], NDArray[np.uint8]] | None = None
         if conditions.smoke > 0.0:
             hz = conditions.smoke * np.clip(0.5 + 0.5 * _noise_field(rng, h, w, (300, 110)),
                                             0.0, 1.0)
-            a3 = np.repeat(hz.astype(np.float32)[..., None], 3, axis=2)
-            self._haze = (np.ascontiguousarray(1.0 - a3), np.ascontiguousarray(215.0 * a3))
+            a3 = np.repeat(hz[..., None], 3, axis=2)
+            # 8-bit weights (within 1 DN of the float blend, several times faster).
+            self._haze = (np.ascontiguousarray(np.rint(255.0 * (1.0 - a3)).astype(np.uint8)),
+                          np.ascontiguousarray(np.rint(215.0 * a3).astype(np.uint8)))
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         r2 = ((xs - w / 2) ** 2 + (ys - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
         vig = np.clip(255.0 * (1.0 - conditions.vignette * r2 ** 1.5), 0, 255).astype(np.uint8)
@@ -450,12 +460,11 @@ class Renderer:
         instruments at an instant; ``T_camera_in_base`` places the tissue plane (None: a
         fronto-parallel plane at ``tissue_depth_m``)."""
         out = self._tissue(T_camera_in_base)
-        c = self.cond
-        n = c.blur_samples if c.exposure_s > 0.0 else 1
+        times = exposure_times(self.cond, t_s)
+        n = len(times)
         if n == 1:
             self._fill_polys(out, self._image_polys(tools_at(t_s)))
         else:
-            times = list(t_s + c.exposure_s * (np.arange(n) / (n - 1) - 0.5))
             samples = [self._image_polys(tools_at(t)) for t in times]
             boxes = [b for b in (self._footprint(q) for q in samples) if b is not None]
             if boxes:
@@ -472,7 +481,7 @@ class Renderer:
                 out[y0:y1, x0:x1] = cv2.convertScaleAbs(acc, alpha=1.0 / n)
         if self._haze is not None:
             keep, add = self._haze
-            out = cv2.convertScaleAbs(cv2.add(cv2.multiply(out.astype(np.float32), keep), add))
+            out = cv2.add(cv2.multiply(out, keep, scale=1.0 / 255.0), add)
         out = cv2.multiply(out, self._vignette, scale=1.0 / 255.0)
         if self._noise:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7104, int(frame_index)]))
@@ -571,6 +580,7 @@ __all__ = [
     "Renderer",
     "ToolPose",
     "ToolTruth",
+    "exposure_times",
     "render_plane_view",
     "tissue_texture",
 ]

@@ -4,7 +4,8 @@ It replaces ``lapctl sim`` beside a daemon whose adapter is ``zenoh``: the same 
 (:class:`hw_adapters.sim.SimRunner`: joint state, commands, targets, instruments) except that
 its simulated keypoints are not published; instead every camera capture of the plant (the TRUE
 camera pose and the instruments at the capture instant) is rendered
-(:mod:`lapctl.vision.render`) and goes through the node like a camera's frame: detector,
+(:mod:`lapctl.vision.render`, in a process of its own with ``source.render_process``) and
+goes through the node like a camera's frame: detector,
 undistortion, ``in/keypoints`` stamped with the capture time. Rendering takes the place of the
 camera's exposure and readout: the plant's own latency is switched off by nothing, so a frame is
 published ``latency_s`` + render + detection after capture.
@@ -15,6 +16,7 @@ of the scope, 7 cm above the tips' plane), as instruments pivot about their own 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import threading
@@ -27,8 +29,8 @@ from lapctl.config.models import LapctlConfig
 from lapctl.vision.config import VisionConfig
 from lapctl.vision.lens import Lens
 from lapctl.vision.node import VisionNode
-from lapctl.vision.render import Conditions, Plane, Renderer, ToolPose
-from lapctl.vision.sources import Frame, Source, SourceEnded
+from lapctl.vision.render import Conditions, Plane, Rendered, Renderer, ToolPose, exposure_times
+from lapctl.vision.sources import Frame, Source, SourceEnded, SourceError
 
 _log = logging.getLogger("lapctl.vision")
 
@@ -76,13 +78,118 @@ class SimScene:
         return at
 
 
+def _render_main(conn: Any, lens: Lens, cond: Conditions, seed: int, plane: Plane,
+                 shm_name: str) -> None:
+    """The render process: jobs ``(t_s, index, T_camera_in_base, [(t, [ToolPose])])`` in, the
+    image into the shared buffer and ``(truth, render_ms)`` out; ``None`` ends it."""
+    from multiprocessing import shared_memory
+
+    from lapctl.daemon.app import limit_blas_threads
+
+    limit_blas_threads()
+    r = Renderer(lens, cond, seed, plane)
+    w, h = lens.size
+    shm = shared_memory.SharedMemory(name=shm_name)
+    try:
+        buf = np.ndarray((h, w, 3), np.uint8, buffer=shm.buf)
+        conn.send("ready")
+        while True:
+            job = conn.recv()
+            if job is None:
+                break
+            t_s, index, T, samples = job
+            table = dict(samples)
+            t0 = time.perf_counter()
+            out = r.render(table.__getitem__, t_s, index, np.asarray(T, float))
+            buf[...] = out.image
+            conn.send((out.truth, (time.perf_counter() - t0) * 1e3))
+    finally:
+        del buf
+        shm.close()
+
+
+class RenderProcess:
+    """:class:`Renderer` in a process of its own (``multiprocessing``, spawn), the frame
+    passed back through shared memory: the plant's thread and the node keep this process's
+    interpreter. Same frames as the in-process renderer (tests/vision/test_sim_source.py)."""
+
+    def __init__(self, lens: Lens, cond: Conditions, seed: int, plane: Plane,
+                 start_timeout_s: float = 60.0) -> None:
+        import multiprocessing as mp
+        from multiprocessing import shared_memory
+
+        self.cond = cond
+        self.size = lens.size
+        self._closed = False
+        w, h = lens.size
+        self._shm = shared_memory.SharedMemory(create=True, size=w * h * 3)
+        self._buf = np.ndarray((h, w, 3), np.uint8, buffer=self._shm.buf)
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_render_main, name="lapctl-vision-render", daemon=True,
+                                args=(child, lens, cond, seed, plane, self._shm.name))
+        self.proc.start()
+        child.close()
+        self.last_render_ms = 0.0
+        try:
+            self._wait(start_timeout_s, "start")
+            if self._conn.recv() != "ready":
+                raise SourceError("the render process did not start")
+        except BaseException:
+            self.close()
+            raise
+
+    def _wait(self, timeout_s: float, what: str) -> None:
+        end = time.monotonic() + timeout_s
+        while not self._conn.poll(0.1):
+            if not self.proc.is_alive():
+                raise SourceError(f"the render process died (exit code {self.proc.exitcode}) "
+                                  f"before its {what}")
+            if time.monotonic() > end:
+                raise SourceError(f"the render process gave no {what} within {timeout_s:g} s")
+
+    def render(self, tools_at: Any, t_s: float, frame_index: int,
+               T_camera_in_base: np.ndarray | None = None) -> Rendered:
+        """As :meth:`Renderer.render` (the instruments are evaluated here, at the exposure's
+        instants, and sent)."""
+        times = exposure_times(self.cond, t_s)
+        samples = [(t, tools_at(t)) for t in dict.fromkeys([*times, float(t_s)])]
+        T = None if T_camera_in_base is None else np.asarray(T_camera_in_base, float)
+        try:
+            self._conn.send((t_s, frame_index, T, samples))
+            self._wait(30.0, "frame")
+            truth, ms = self._conn.recv()
+        except (OSError, EOFError, BrokenPipeError) as e:
+            raise SourceError(f"the render process is gone: {type(e).__name__}: {e}") from e
+        self.last_render_ms = float(ms)
+        return Rendered(self._buf.copy(), truth)
+
+    def close(self) -> None:
+        """Stop the process and free the buffer (once)."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(OSError):
+            if self.proc.is_alive():
+                self._conn.send(None)
+                self.proc.join(5.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5.0)
+        self._conn.close()
+        del self._buf
+        self._shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self._shm.unlink()
+
+
 class SimFrameSource(Source):
     """Renders the plant's captures as they come (the newest; older ones are superseded)."""
 
     kind = "sim"
     stamp_source = "sim-capture"
 
-    def __init__(self, runner: Any, renderer: Renderer, scene: SimScene) -> None:
+    def __init__(self, runner: Any, renderer: Renderer | RenderProcess, scene: SimScene) -> None:
         self.runner = runner
         self.renderer = renderer
         self.scene = scene
@@ -114,6 +221,7 @@ class SimFrameSource(Source):
         t0 = time.perf_counter()
         r = self.renderer.render(self.scene.tools_at(cap.T_camera_in_base), cap.t_s, cap.index,
                                  cap.T_camera_in_base)
+        # The wall time of the frame here (in a render process: its own time plus the hand-off).
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
         self.rendered += 1
         capture_ns = self.runner._wall0_ns + round(cap.t_s * 1e9)
@@ -154,9 +262,10 @@ def run_sim(node: VisionNode, cfg: LapctlConfig, vcfg: VisionConfig, session: An
     runner.subscribe_commands()
     cond = Conditions(**sc.conditions)
     lens = Lens.from_config(vcfg.lens, cfg.camera, vcfg.undistort)
-    renderer = Renderer(lens, cond, seed)
     scene = SimScene(runner.plant, cond.tissue_depth_m)
-    renderer.plane = scene.plane
+    renderer: Renderer | RenderProcess = (RenderProcess(lens, cond, seed, scene.plane)
+                                          if sc.render_process
+                                          else Renderer(lens, cond, seed, scene.plane))
     src = SimFrameSource(runner, renderer, scene)
     view = None
     if vcfg.view.enabled:
@@ -170,6 +279,8 @@ def run_sim(node: VisionNode, cfg: LapctlConfig, vcfg: VisionConfig, session: An
         node.run(lambda: src, session, root, duration_s)
     finally:
         runner.close()
+        if isinstance(renderer, RenderProcess):
+            renderer.close()
         if view is not None:
             view.stop()
     out = runner.summary()
@@ -177,4 +288,5 @@ def run_sim(node: VisionNode, cfg: LapctlConfig, vcfg: VisionConfig, session: An
     return out
 
 
-__all__ = ["PORT_OFFSETS_M", "SimFrameSource", "SimScene", "make_runner", "run_sim"]
+__all__ = ["PORT_OFFSETS_M", "RenderProcess", "SimFrameSource", "SimScene", "make_runner",
+           "run_sim"]

@@ -72,6 +72,41 @@ def test_no_detection_when_the_tip_is_out_of_the_image(lens: Lens,
     assert [d for d in marker_detector.detect(out.image) if d.id == "tool1"] == []
 
 
+def test_a_band_cut_by_the_edge_is_reported_only_when_it_pins_the_tip(lens: Lens) -> None:
+    """The tool slides out through the right edge in 0.5 mm steps, its band side-on. Of the
+    frames whose band touches the edge (the detector without ``band_length_over_width`` finds
+    nothing) with the tip in the image, those barely cut are reported within the tolerance
+    (2 px, plus the uncut error), those cut further are not; a tip beyond the edge, never."""
+    from lapctl.vision.config import load_vision_config
+
+    opts = dict(load_vision_config("lapctl:vision/sim.toml")[0].detector.options)
+    assert opts["band_length_over_width"] == pytest.approx(1.373, abs=1e-3)
+    ctx = DetectorContext(lens.K, lens.dist, lens.size)
+    det = load_detector("markers", opts, ctx)
+    strict = load_detector("markers", {**opts, "band_length_over_width": None}, ctx)
+    r = Renderer(lens, Conditions.named("specular"), seed=7)
+    ax = _unit(1.0, 0.15, -0.1)
+    reported, refused_cut = [], 0
+    for x in np.linspace(0.050, 0.064, 29):
+        p = (float(x), 0.004, 0.08)
+        out = r.render(lambda t, p=p: [ToolPose("tool1", p, ax, 0)], 0.0, 0)
+        tr = out.truth["tool1"]
+        ds = [d for d in det.detect(out.image) if d.id == "tool1"]
+        if not tr.in_image:
+            assert ds == []
+            continue
+        if [d for d in strict.detect(out.image) if d.id == "tool1"]:
+            continue  # the band is whole in the image
+        if ds:
+            assert tr.px is not None
+            u = lens.undistort(np.array([[ds[0].u_px, ds[0].v_px]]))[0]
+            reported.append(float(np.hypot(*(u - np.array(tr.px)))))
+        else:
+            refused_cut += 1
+    assert reported and refused_cut >= 3, (reported, refused_cut)
+    assert max(reported) < 3.5
+
+
 def test_an_occluded_marker_is_not_reported_where_it_is_not(lens: Lens,
                                                             marker_detector: Detector) -> None:
     """tool2's shaft, nearer the camera, crosses tool1's marker: the truth says it is hidden,

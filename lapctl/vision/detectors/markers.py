@@ -48,8 +48,14 @@ class MarkerOptions(Strict):
     # Take the blob's centroid in the undistorted image (the lens's model), not the distorted.
     undistorted_centroid: bool = True
     # A marker cut by the image's edge is not reported (its centroid is biased inward, and the
-    # tool point may already be outside the image).
+    # tool point may already be outside the image)...
     reject_at_border: bool = True
+    # ...unless its visible part still pins the tool point within edge_tolerance_px: given the
+    # band's length over its width seen side-on (its true length over the shaft's diameter),
+    # the cut part's length lies between 0 and what that length leaves (the band may be
+    # foreshortened), and the point is reported at the middle of that interval.
+    band_length_over_width: PositiveFloat | None = None
+    edge_tolerance_px: PositiveFloat = 2.0
 
 
 def hsv_mask(hsv: Image, lo: list[int], hi: list[int]) -> Image:
@@ -117,14 +123,20 @@ class MarkerDetector(_Base):
                                                                 m.expected_area_px)))
             near = [i for i in range(1, n2)
                     if float(np.hypot(*(cen2[i] - cen2[b2]))) <= reach]
-            if self.opts.reject_at_border and any(
-                    st2[i, 0] + x0 <= 0 or st2[i, 1] + y0 <= 0
-                    or st2[i, 0] + st2[i, 2] + x0 >= w or st2[i, 1] + st2[i, 3] + y0 >= h
-                    for i in near):
-                continue  # cut by the image's edge: its centroid is not the marker's centre
+            cut = any(st2[i, 0] + x0 <= 0 or st2[i, 1] + y0 <= 0
+                      or st2[i, 0] + st2[i, 2] + x0 >= w or st2[i, 1] + st2[i, 3] + y0 >= h
+                      for i in near)
             areas = st2[near, cv2.CC_STAT_AREA].astype(float)
             area = float(areas.sum())
             if area < m.min_area_px:
+                continue
+            if cut and self.opts.reject_at_border:
+                # Cut by the image's edge: its centroid is not the marker's centre.
+                est = self._cut_estimate(lab, near, (x0, y0), (w, h)) \
+                    if self.opts.band_length_over_width is not None else None
+                if est is None:
+                    continue
+                out.append(Detection(m.id, est[0], est[1], min(1.0, area / m.expected_area_px)))
                 continue
             cu, cv = (areas[:, None] * cen2[near]).sum(axis=0) / area
             if self.opts.undistorted_centroid:
@@ -134,6 +146,65 @@ class MarkerDetector(_Base):
             out.append(Detection(m.id, float(cu + x0), float(cv + y0),
                                  min(1.0, area / m.expected_area_px)))
         return out
+
+    def _cut_estimate(self, lab: np.ndarray, comps: list[int], origin: tuple[int, int],
+                      size: tuple[int, int]) -> tuple[float, float] | None:
+        """The tool point of a band cut by one edge of the image (distorted px), or None when
+        its visible part does not pin it within ``edge_tolerance_px``.
+
+        In the undistorted image (px of the lens's focal length): the visible part's convex hull
+        (the specular line's gap included), its axis from the hull's second moments, its width
+        ``W`` across the axis, its mean length ``A / W``. The cut must cross the axis (else the
+        visible stub may be shorter than wide, and the axis is the width). The full length lies
+        between ``A / W`` and ``band_length_over_width * W``: the centre is put half-way,
+        ``(band_length_over_width * W - A / W) / 4`` from both ends of what is possible."""
+        K, dist = self.context.K, self.context.dist
+        w, h = size
+        pts = []
+        for i in comps:
+            cs, _ = cv2.findContours((lab == i).astype(np.uint8), cv2.RETR_EXTERNAL,
+                                     cv2.CHAIN_APPROX_NONE)
+            pts += [c.reshape(-1, 2) for c in cs]
+        if not pts:
+            return None
+        p = np.concatenate(pts).astype(np.float64) + np.array(origin, float)
+        sides = {"l": p[:, 0] <= 0, "t": p[:, 1] <= 0, "r": p[:, 0] >= w - 1,
+                 "b": p[:, 1] >= h - 1}
+        touched = [k for k, v in sides.items() if np.any(v)]
+        if len(touched) != 1:
+            return None  # in an image corner, or not at the edge after all
+        on_edge = sides[touched[0]]
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)
+        f = np.array([K[0, 0], K[1, 1]])
+        q = cv2.undistortPointsIter(p.reshape(-1, 1, 2), K, dist, np.eye(3), np.eye(3),
+                                    crit).reshape(-1, 2) * f
+        hull = cv2.convexHull(q.astype(np.float32))
+        mo = cv2.moments(hull)
+        if mo["m00"] <= 1.0:
+            return None
+        c = np.array([mo["m10"], mo["m01"]]) / mo["m00"]
+        theta = 0.5 * np.arctan2(2.0 * mo["mu11"], mo["mu20"] - mo["mu02"])
+        axis = np.array([np.cos(theta), np.sin(theta)])
+        across = np.array([-axis[1], axis[0]])
+        width = float(np.ptp(q @ across))
+        e = q[on_edge]
+        if width < 2.0 or len(e) < 2:
+            return None
+        ev = np.linalg.svd(e - e.mean(axis=0))[2][0]  # the cut's direction
+        if abs(float(ev @ axis)) > np.cos(np.radians(45.0)):
+            return None
+        ratio = float(self.opts.band_length_over_width)  # type: ignore[arg-type]
+        slack = max(0.0, ratio * width - mo["m00"] / width)
+        if slack / 4.0 > self.opts.edge_tolerance_px:
+            return None
+        toward = np.sign(float((e.mean(axis=0) - c) @ axis)) or 1.0
+        est = (c + toward * axis * slack / 4.0) / f
+        uv, _ = cv2.projectPoints(np.array([[est[0], est[1], 1.0]]), np.zeros(3), np.zeros(3),
+                                  K, dist)
+        u, v = (float(x) for x in uv.ravel())
+        if not (0.0 <= u < w and 0.0 <= v < h):
+            return None
+        return u, v
 
     def _true_centroid(self, lab: np.ndarray, comps: list[int],
                        origin: tuple[int, int]) -> tuple[float, float] | None:
