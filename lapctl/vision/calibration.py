@@ -3,7 +3,8 @@
 Targets (:class:`Target`): a checkerboard (``cv2.findChessboardCorners`` and ``cornerSubPix``,
 the whole board must be in view) or a ChArUco board (``cv2.aruco.CharucoDetector``, partial views count). Board frame:
 ``x`` along the board's columns, ``y`` along its rows (as the board's image is drawn), ``z`` into
-the board; the front faces ``-z``. Square ``(i, j)`` (column, row) is black when ``i + j`` is even.
+the board; the front faces ``-z``. Square ``(i, j)`` (column, row) of a checkerboard is black when
+``i + j`` is even.
 
 - :func:`calibrate_camera`: intrinsics and distortion (``cv2.calibrateCameraExtended``), the
   reprojection error per view, and the conditioning of the view set: the spread of the board
@@ -207,29 +208,11 @@ class Target:
         win = int(np.clip(round(0.3 * step), 2, 8))
         corners = cv2.cornerSubPix(gray, c, (win, win), (-1, -1),
                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-4))
-        img = self._orient(gray, np.asarray(corners, float).reshape(-1, 2))
+        # OpenCV orders the corners of a board with an odd and an even count as the board's,
+        # whatever its turn in the image (tests/vision/test_calibration.py); a symmetric board
+        # has no such order, and hand-eye refuses it (Target.symmetric).
+        img = np.asarray(corners, float).reshape(-1, 2)
         return TargetView(name, np.arange(self.n_corners), img, self.corners_m())
-
-    def _orient(self, gray: Image, c: Array) -> Array:
-        """The detector's corner order made the board's: not mirrored (the board is seen from
-        its front), and square (1, 1) black, not its half-turn (when the board tells them apart)."""
-        w, h = self.inner
-        g = c.reshape(h, w, 2)
-        ex, ey = g[0, 1] - g[0, 0], g[1, 0] - g[0, 0]
-        if ex[0] * ey[1] - ex[1] * ey[0] < 0:  # mirrored: reverse each row
-            g = g[:, ::-1]
-        if not self.symmetric and w >= 3:
-            def shade(a: Array, b: Array, cc: Array, d: Array) -> float:
-                p = 0.25 * (a + b + cc + d)
-                x, y = round(p[0]), round(p[1])
-                patch = gray[max(y - 1, 0) : y + 2, max(x - 1, 0) : x + 2]
-                return float(patch.mean()) if patch.size else 0.0
-
-            black = shade(g[0, 0], g[0, 1], g[1, 0], g[1, 1])     # square (1, 1)
-            white = shade(g[0, 1], g[0, 2], g[1, 1], g[1, 2])     # square (2, 1)
-            if black > white:
-                g = g[::-1, ::-1]
-        return np.ascontiguousarray(g.reshape(-1, 2))
 
 
 def _rank_of_points(p: Array) -> int:

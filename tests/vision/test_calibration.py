@@ -99,6 +99,24 @@ def test_rendered_corners_are_where_projectpoints_puts_them(checker: ViewRendere
     assert err.max() < 0.35 and float(np.median(err)) < 0.15
 
 
+@pytest.mark.parametrize("roll_deg", [0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0])
+def test_checkerboard_corners_keep_the_board_s_order(checker: ViewRenderer,
+                                                     roll_deg: float) -> None:
+    """The board turned in its plane: corner k is the board's corner k (not its half-turn or
+    mirror image), as a pose for hand-eye needs; a ChArUco board's ids give that by itself."""
+    T = camera_views(checker, 1, seed=4, distance_m=(0.10, 0.11))[0]
+    c = np.array([0.025, 0.0175, 0.0])
+    R = cv2.Rodrigues(T[:3, :3] @ np.array([0.0, 0.0, math.radians(roll_deg)]))[0]
+    T2 = T.copy()
+    T2[:3, :3] = R @ T[:3, :3]
+    T2[:3, 3] = T[:3, 3] + T[:3, :3] @ c - T2[:3, :3] @ c
+    assert checker.fits(T2)
+    v = checker.target.detect(checker.render(T2, seed=2))
+    assert v is not None
+    err = np.hypot(*(v.image_px - checker.corners_px(T2)[v.ids]).T)
+    assert err.max() < 0.5
+
+
 def test_camera_from_the_recommended_views(recommended_dir: Path, default_config_path: Path,
                                            tmp_path: Path,
                                            capsys: pytest.CaptureFixture[str]) -> None:
