@@ -26,7 +26,7 @@ from lapctl.kinematics.transforms import (
     rotation_log,
     rpy_to_matrix,
 )
-from lapctl.vision.calibration import CalibrationError, Target, calibrate_camera, calibrate_hand_eye
+from lapctl.vision.calibration import Board, CalibrationError, calibrate_camera, calibrate_hand_eye
 from lapctl.vision.calibration_views import ViewRenderer, camera_views, hand_eye_stations
 
 K = np.array([[1050.0, 0.0, 640.0], [0.0, 1050.0, 512.0], [0.0, 0.0, 1.0]])
@@ -65,7 +65,7 @@ def camera(seeds: int) -> None:
           "| rms [px] |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for spec in ("checkerboard:10x7:5", "charuco:10x7:5:3.5"):
-        r = ViewRenderer(K, DIST, SIZE, Target.parse(spec))
+        r = ViewRenderer(K, DIST, SIZE, Board.parse(spec))
         per_n: dict[int, list[tuple[float, float, float]]] = {n: [] for n in (8, 10, 15, 20)}
         t_det: list[float] = []
         for s in range(seeds):
@@ -86,7 +86,7 @@ def camera(seeds: int) -> None:
                   f"{np.mean(e[:, 0] <= 0.5):.0%} | {e[:, 1].max():.2f} | "
                   f"{np.median(e[:, 2]):.3f} |")
         print(f"detection {spec}: median {1e3 * np.median(t_det):.0f} ms per 1280x1024 view")
-    r = ViewRenderer(K, DIST, SIZE, Target.parse("charuco:10x7:5:3.5"))
+    r = ViewRenderer(K, DIST, SIZE, Board.parse("charuco:10x7:5:3.5"))
     print("\nFronto-parallel (tilts 0-3 degrees), 15 views, plain OpenCV:")
     for s in range(seeds):
         views = [r.target.detect(r.render(T, seed=k), f"v{k}")
@@ -108,7 +108,7 @@ def hand_eye(seeds: int) -> None:
     print("| flange pose noise | stations | mm median | mm max | deg median | deg max | "
           "within 1 mm and 0.2 deg |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    tg = Target.parse("checkerboard:10x7:5")
+    tg = Board.parse("checkerboard:10x7:5")
     r = ViewRenderer(K, DIST, SIZE, tg)
     sets = []
     for s in range(seeds):
@@ -159,7 +159,7 @@ def threshold(seeds: int) -> None:
           "views, checkerboard)")
     print("| tilts [deg] | spread median [deg] | intrinsics error median [%] | max | refused |")
     print("| --- | --- | --- | --- | --- |")
-    rc = ViewRenderer(K, DIST, SIZE, Target.parse("checkerboard:10x7:5"))
+    rc = ViewRenderer(K, DIST, SIZE, Board.parse("checkerboard:10x7:5"))
     for lo, hi in ((0.0, 3.0), (3.0, 6.0), (5.0, 10.0), (8.0, 15.0), (12.0, 20.0), (20.0, 40.0)):
         crow = []
         refused = 0
@@ -180,7 +180,7 @@ def threshold(seeds: int) -> None:
           "pose noise 0.1 mm, 0.02 deg)")
     print("| wobble [deg] | spread median [deg] | mm median | mm max | deg max | refused |")
     print("| --- | --- | --- | --- | --- | --- |")
-    tg = Target.parse("checkerboard:10x7:5")
+    tg = Board.parse("checkerboard:10x7:5")
     r = ViewRenderer(K, DIST, SIZE, tg)
     for wob in (0.5, 1.0, 2.0, 4.0, 8.0, 15.0):
         rows = []

@@ -33,10 +33,10 @@ from numpy.typing import NDArray
 # cv2 and the solvers load when a calibration runs, not when ``lapctl``'s parser is built.
 if TYPE_CHECKING:
     from lapctl.vision.calibration import (
+        Board,
+        BoardView,
         CameraCalibration,
         HandEyeCalibration,
-        Target,
-        TargetView,
     )
 
 Array = NDArray[np.float64]
@@ -107,17 +107,17 @@ def read_image(path: Path) -> NDArray[Any]:
     return np.asarray(img)
 
 
-def _target(args: argparse.Namespace) -> Target:
-    from lapctl.vision.calibration import CalibrationError, Target
+def _target(args: argparse.Namespace) -> Board:
+    from lapctl.vision.calibration import Board, CalibrationError
 
     if not args.target:
         raise CalibrationError("--target is needed: checkerboard:COLSxROWS:SQUARE_MM or "
                                "charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT]")
-    return Target.parse(args.target)
+    return Board.parse(args.target)
 
 
-def views_from_images(files: list[Path], target: Target,
-                      size: tuple[int, int] | None = None) -> tuple[list[TargetView],
+def views_from_images(files: list[Path], target: Board,
+                      size: tuple[int, int] | None = None) -> tuple[list[BoardView],
                                                                     list[str], tuple[int, int]]:
     """``(views found, names of the images without the target, image size)``; refuses images
     of different sizes."""
@@ -145,7 +145,7 @@ def views_from_images(files: list[Path], target: Target,
     return views, missing, size
 
 
-def _outline(v: TargetView, target: Target, size: tuple[int, int]) -> Array | None:
+def _outline(v: BoardView, target: Board, size: tuple[int, int]) -> Array | None:
     """The board's corners' extreme points as a signature of the view [image fractions]."""
     p = v.image_px / np.array(size, float)
     o = v.object_m[:, :2]
@@ -154,8 +154,8 @@ def _outline(v: TargetView, target: Target, size: tuple[int, int]) -> Array | No
     return p[idx].ravel()
 
 
-def views_from_source(spec: str, target: Target, n_views: int,
-                      max_frames: int) -> tuple[list[TargetView], int, tuple[int, int]]:
+def views_from_source(spec: str, target: Board, n_views: int,
+                      max_frames: int) -> tuple[list[BoardView], int, tuple[int, int]]:
     """Up to ``n_views`` distinct views from a live source (or a video file): ``(views, frames
     read, size)``; a view is kept when its outline differs from every kept one."""
     from lapctl.vision.calibration import CalibrationError
@@ -170,7 +170,7 @@ def views_from_source(spec: str, target: Target, n_views: int,
         src = CaptureSource(SourceConfig(kind=kind, uri=uri, realtime=False))
     except SourceError as e:
         raise CalibrationError(f"--source: {e}") from e
-    views: list[TargetView] = []
+    views: list[BoardView] = []
     sigs: list[Array] = []
     size: tuple[int, int] | None = None
     n = 0
@@ -266,7 +266,7 @@ def camera_fragment(cal: CameraCalibration, P: Array, header: list[str]) -> str:
     return "\n".join(lines)
 
 
-def _plot_camera(path: Path, cal: CameraCalibration, views: list[TargetView]) -> None:
+def _plot_camera(path: Path, cal: CameraCalibration, views: list[BoardView]) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,6 +1,6 @@
 """Camera and hand-eye calibration from views of a planar target (docs/vision.md section 9).
 
-Targets (:class:`Target`): a checkerboard (``cv2.findChessboardCorners`` and ``cornerSubPix``,
+Targets (:class:`Board`): a checkerboard (``cv2.findChessboardCorners`` and ``cornerSubPix``,
 the whole board must be in view) or a ChArUco board (``cv2.aruco.CharucoDetector``, partial views count). Board frame:
 ``x`` along the board's columns, ``y`` along its rows (as the board's image is drawn), ``z`` into
 the board; the front faces ``-z``. Square ``(i, j)`` (column, row) of a checkerboard is black when
@@ -71,7 +71,7 @@ class CalibrationError(LapctlError):
 
 
 @dataclass(frozen=True)
-class TargetView:
+class BoardView:
     """One view's detected corners: ``ids`` (N,) corner indices of the board, ``image_px``
     (N, 2) in the distorted image, ``object_m`` (N, 3) on the board."""
 
@@ -82,7 +82,7 @@ class TargetView:
 
 
 @dataclass(frozen=True)
-class Target:
+class Board:
     """A planar calibration target: ``cols`` x ``rows`` squares of ``square_m``; ChArUco also
     ``marker_m`` and ``dictionary`` (a ``cv2.aruco`` predefined dictionary name)."""
 
@@ -94,7 +94,7 @@ class Target:
     dictionary: str = "DICT_4X4_50"
 
     @classmethod
-    def parse(cls, spec: str) -> Target:
+    def parse(cls, spec: str) -> Board:
         """``checkerboard:COLSxROWS:SQUARE_MM`` or ``charuco:COLSxROWS:SQUARE_MM:MARKER_MM[:DICT]``
         (squares, not inner corners)."""
         parts = spec.split(":")
@@ -179,7 +179,7 @@ class Target:
         img[m : m + board.shape[0], m : m + board.shape[1]] = board
         return img, float(m)
 
-    def detect(self, image: Image, name: str = "") -> TargetView | None:
+    def detect(self, image: Image, name: str = "") -> BoardView | None:
         """The target's corners in ``image`` (BGR or gray, distorted), or None when not found."""
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
         if self.kind == "charuco":
@@ -192,7 +192,7 @@ class Target:
             obj = self.corners_m()[ids]
             if _rank_of_points(obj) < 2:  # one row of corners: no plane
                 return None
-            return TargetView(name, ids, img, obj)
+            return BoardView(name, ids, img, obj)
         # The classic detector refined by cornerSubPix: tens of ms, within 0.1-0.3 px on
         # rendered views (the sector-based findChessboardCornersSB takes seconds per frame at
         # 1280 x 1024 on two shared cores, and as long again on a frame without the board).
@@ -210,9 +210,9 @@ class Target:
                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-4))
         # OpenCV orders the corners of a board with an odd and an even count as the board's,
         # whatever its turn in the image (tests/vision/test_calibration.py); a symmetric board
-        # has no such order, and hand-eye refuses it (Target.symmetric).
+        # has no such order, and hand-eye refuses it (Board.symmetric).
         img = np.asarray(corners, float).reshape(-1, 2)
-        return TargetView(name, np.arange(self.n_corners), img, self.corners_m())
+        return BoardView(name, np.arange(self.n_corners), img, self.corners_m())
 
 
 def _rank_of_points(p: Array) -> int:
@@ -302,7 +302,7 @@ def _tilt_advice(weak: Array, both: bool) -> str:
             f"({float(weak[0]):+.2f}, {float(weak[1]):+.2f})")
 
 
-def calibrate_camera(views: Sequence[TargetView], size: tuple[int, int], n_coeffs: int = 5,
+def calibrate_camera(views: Sequence[BoardView], size: tuple[int, int], n_coeffs: int = 5,
                      min_views: int = CAMERA_MIN_VIEWS,
                      min_tilt_spread_deg: float = CAMERA_MIN_TILT_SPREAD_DEG,
                      min_coverage: float = CAMERA_MIN_COVERAGE,
@@ -368,7 +368,7 @@ def calibrate_camera(views: Sequence[TargetView], size: tuple[int, int], n_coeff
 # --------------------------------------------------------------------------- hand-eye
 
 
-def target_pose(view: TargetView, K: Array, dist: Array) -> tuple[Array, float]:
+def target_pose(view: BoardView, K: Array, dist: Array) -> tuple[Array, float]:
     """``(T_target_in_camera (4, 4), rms_px)`` of one view through the calibrated lens
     (``SOLVEPNP_IPPE`` then Levenberg-Marquardt)."""
     obj = view.object_m.astype(np.float64)
@@ -459,7 +459,7 @@ def _distance(A: Array, B: Array) -> tuple[float, float]:
             math.degrees(float(np.linalg.norm(rotation_log(d[:3, :3])))))
 
 
-def calibrate_hand_eye(T_flange_in_base: Array, views: Sequence[TargetView], K: Array,
+def calibrate_hand_eye(T_flange_in_base: Array, views: Sequence[BoardView], K: Array,
                        dist: Array, method: str = "park",
                        min_stations: int = HAND_EYE_MIN_STATIONS,
                        min_rotation_spread_deg: float = HAND_EYE_MIN_ROTATION_SPREAD_DEG,
@@ -561,11 +561,11 @@ __all__ = [
     "HAND_EYE_METHODS",
     "HAND_EYE_MIN_STATIONS",
     "HAND_EYE_RECOMMENDED_STATIONS",
+    "Board",
+    "BoardView",
     "CalibrationError",
     "CameraCalibration",
     "HandEyeCalibration",
-    "Target",
-    "TargetView",
     "calibrate_camera",
     "calibrate_hand_eye",
     "coverage",

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
 from lapctl.kinematics.transforms import invert_transform, make_transform
-from lapctl.vision.calibration import Target
+from lapctl.vision.calibration import Board
 
 Array = NDArray[np.float64]
 Image = NDArray[Any]
@@ -45,7 +45,7 @@ class ViewRenderer:
     K: Array
     dist: Array
     size: tuple[int, int]
-    target: Target
+    target: Board
     background: float = 90.0
     blur_px: float = 0.7
     noise: float = 2.0
@@ -127,7 +127,7 @@ class ViewRenderer:
                            & (p[:, 1] > margin_px) & (p[:, 1] < h - margin_px)))
 
 
-def _facing(target: Target, R: Array, aim_px: tuple[float, float], distance_m: float,
+def _facing(target: Board, R: Array, aim_px: tuple[float, float], distance_m: float,
             K: Array, dist: Array) -> Array:
     """The board's pose with its centre on the ray through ``aim_px`` at ``distance_m``."""
     n = cv2.undistortPointsIter(np.array([[aim_px]], float), K, dist, np.eye(3), np.eye(3),

@@ -32,8 +32,8 @@ from lapctl.kinematics.transforms import (
 from lapctl.recorder.recorder import Recorder
 from lapctl.vision.calibrate import matrix_to_rpy
 from lapctl.vision.calibration import (
+    Board,
     CalibrationError,
-    Target,
     calibrate_camera,
     calibrate_hand_eye,
     rotation_spread,
@@ -55,7 +55,7 @@ X_TRUE = make_transform(rpy_to_matrix([0.05, -0.03, 1.2]), [0.012, -0.008, 0.35]
 
 @pytest.fixture(scope="module")
 def checker() -> ViewRenderer:
-    return ViewRenderer(K_TRUE, DIST_TRUE, SIZE, Target.parse(CHECKER))
+    return ViewRenderer(K_TRUE, DIST_TRUE, SIZE, Board.parse(CHECKER))
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +148,7 @@ def test_camera_from_the_recommended_views(recommended_dir: Path, default_config
 def test_charuco_views_and_a_video_source(checker: ViewRenderer, tmp_path: Path) -> None:
     """ChArUco from a live source (a raw video, each view held for 2 frames, the board out of
     view between): the distinct views are kept, the intrinsics within 0.5%."""
-    r = ViewRenderer(K_TRUE, DIST_TRUE, SIZE, Target.parse(CHARUCO))
+    r = ViewRenderer(K_TRUE, DIST_TRUE, SIZE, Board.parse(CHARUCO))
     video = tmp_path / "board.avi"
     wr = cv2.VideoWriter(str(video), 0, 30.0, SIZE)  # uncompressed (within 5 levels: YUV)
     assert wr.isOpened()
