@@ -7,6 +7,7 @@ Units are in the key names (``_rad``, ``_m``, ``_px``, ``_s``).
 
 from __future__ import annotations
 
+import datetime
 import math
 from pathlib import Path
 from typing import Annotated, Literal
@@ -118,6 +119,27 @@ class TrocarConfig(Strict):
         return self
 
 
+class CalibrationConfig(Strict):
+    """When and how the robot's values were measured (``[robot.calibration]``).
+
+    Required with every adapter but ``sim``: ``lapctl config check`` and ``lapctl run`` refuse
+    the file until ``date`` and the methods are filled in (``lapctl.config.calibration``);
+    ``lapctl config init`` writes them as ``"REPLACE: ..."`` placeholders. ``geometry``: how the
+    DH table, ``q_home_rad`` and the joint limits were obtained; ``camera``: the intrinsics and
+    the hand-eye transform ``camera_in_flange_*``; ``trocar``: ``robot.trocar.p_in_base_m`` and
+    ``shaft_axis_in_camera`` (required when there is a ``[robot.trocar]``). ``simulated = true``
+    instead says that the robot on the other end is the simulator (``lapctl sim``): nothing was
+    measured, and a real arm must never be driven with this file.
+    """
+
+    simulated: bool = False
+    # A TOML date (2025-03-14); a string only as the template's placeholder (refused).
+    date: datetime.date | str | None = None
+    geometry: str = ""
+    camera: str = ""
+    trocar: str = ""
+
+
 class RobotConfig(Strict):
     """Arm kinematics (DH table) and joint limits; angles in rad, lengths in m."""
 
@@ -143,6 +165,8 @@ class RobotConfig(Strict):
     # (no port: a bench without a patient). No default: it decides what the QP may command.
     rcm: Literal["software", "mechanical", "none"]
     trocar: TrocarConfig | None = None
+    # When and how the values above were measured; required with a real adapter (not "sim").
+    calibration: CalibrationConfig | None = None
 
     @property
     def n_joints(self) -> int:
@@ -331,6 +355,59 @@ class GPConfig(Strict):
         if not v or len(set(v)) != len(v):
             raise ValueError("features must be a non-empty list without repeats")
         return v
+
+
+class ActuatorConfig(Strict):
+    """The arm's actuator learned from its joint state (issue 27; :mod:`lapctl.gp.actuator`): per
+    joint a dead band, a gain and a first-order lag identified online from the command, the
+    measured joint velocity and position (no image data), and a GP on what they leave."""
+
+    # Identification: the per-joint statistics forget with this time constant [s].
+    memory_s: PositiveFloat = 10.0
+    # Dead bands are searched in [0, dead_band_max_rad_s] at this resolution [rad/s].
+    dead_band_max_rad_s: PositiveFloat = 0.03
+    dead_band_resolution_rad_s: PositiveFloat = 0.0005
+    # Lag time constants are searched from 0 to lag_max_s [s].
+    lag_max_s: PositiveFloat = 0.3
+    # Ridge toward the identity model (no dead band, gain 1, no lag), in samples' worth (of a
+    # third of dead_band_max_rad_s each): keeps a joint without data at the identity.
+    prior_samples: NonNegFloat = 1.0
+    # Confidence per joint: none below half of confident_samples samples outside the dead band
+    # (within the memory), full at confident_samples; none while the gain's relative std is
+    # above max_gain_rel_std. Not confident: the model contributes nothing (identity).
+    confident_samples: Annotated[int, Field(ge=2, le=100000)] = 200
+    max_gain_rel_std: PositiveFloat = 0.1
+    # Process noise of the lag state's filter [rad/s per cycle].
+    state_noise_std_rad_s: PositiveFloat = 0.001
+    # The parameters are refitted every refit_every cycles.
+    refit_every: Annotated[int, Field(ge=1, le=1000)] = 10
+    # Feed-forward compensation: the command departs from the plan by at most this [rad/s];
+    # planned velocities below inverse_min_rad_s are not lifted over the whole dead band.
+    max_correction_rad_s: PositiveFloat = 0.1
+    inverse_min_rad_s: NonNegFloat = 0.0005
+    # GP on the physical model's residual of the executed (mean) joint velocity, per joint, on
+    # inputs (command, lag state) [rad/s]: its kernel ("none": off) and values are chosen by
+    # marginal likelihood on a calibration run (lapctl.gp.actuator_gp.fit_actuator_gp). On the
+    # simulator (30 s of excitation, paper-sim's actuator) the structure leaves only noise: the
+    # squared exponential gains 1.3 nats over white noise (< 3), so "none", noise 1.9e-5.
+    gp_kernel: Literal["none", "squared_exponential"] = "none"
+    gp_window: Annotated[int, Field(ge=2, le=200)] = 30
+    gp_sample_every: Annotated[int, Field(ge=1, le=1000)] = 5
+    gp_signal_variance: PositiveFloat = 1.0e-6
+    gp_length_scales_rad_s: Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)] = [
+        0.05, 0.05]
+    gp_noise_variance: PositiveFloat = 1.9e-5
+    # The GP's mean is used where its posterior variance is below (1 - gp_min_confidence) of
+    # its prior (else zero), and never beyond max_correction_rad_s.
+    gp_min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
+
+    @model_validator(mode="after")
+    def _check(self) -> ActuatorConfig:
+        if self.dead_band_resolution_rad_s > self.dead_band_max_rad_s:
+            raise ValueError("dead_band_resolution_rad_s is above dead_band_max_rad_s")
+        if self.dead_band_max_rad_s / self.dead_band_resolution_rad_s > 1000:
+            raise ValueError("dead_band_max_rad_s / dead_band_resolution_rad_s above 1000 bins")
+        return self
 
 
 class EstimatorConfig(Strict):
@@ -548,6 +625,7 @@ class LapctlConfig(Strict):
     fov: FovConfig
     controller: ControllerConfig
     gp: GPConfig = GPConfig()
+    actuator: ActuatorConfig = ActuatorConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     loop: LoopConfig = LoopConfig()
     watchdog: WatchdogConfig

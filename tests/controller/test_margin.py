@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lapctl.bench.reference import build_qp
 from lapctl.config import LapctlConfig
 from lapctl.controller import Controller, CycleStatus, Keypoint, KeypointFrame
-from lapctl.controller.controller import params_for
 from lapctl.gp.propagate import lambda_max_2x2
-from lapctl.vpc import build_qp, get_preset
+from lapctl.vpc import get_preset
+from lapctl.vpc.params import params_for
 from lapctl.vpc.problem import VpcInputs
 from tests.controller.test_two_tips import two_tip_cfg
 from tests.vpc.problems import default_cfg, no_trocar_cfg
@@ -56,7 +57,7 @@ def test_gp_margin_is_the_propagated_gp_variance_alone() -> None:
 
     ctl2 = first_cycle(with_margin(base, "estimate_and_gp"), {"tool1": (1250.0, 760.0)})
     out2 = ctl2.last_out  # type: ignore[attr-defined]
-    lam0 = float(lambda_max_2x2(ctl2.kf.position_cov))
+    lam0 = float(lambda_max_2x2(ctl2.est.kf.position_cov))
     assert lam0 > 0.0
     np.testing.assert_allclose(out2.plan_sigma_px ** 2, f * f * (lam0 + (dt * tube) ** 2),
                                rtol=1e-10)
@@ -75,14 +76,14 @@ def test_tip_barriers_take_the_same_margin_source() -> None:
     tube = dt * np.sqrt(np.arange(base.controller.horizon_np + 1)
                         * (gp.signal_variance + gp.process_noise_variance))
     ctl = first_cycle(with_margin(base, "gp"), tips)
-    x_tips = ctl._tip_inputs(ctl.tracker.states(), np.zeros((ctl.params.Np, ctl.n)),
+    x_tips = ctl.planner.tip_inputs(ctl.tracker.states(), ctl.est.tip_J, np.zeros((ctl.params.Np, ctl.n)),
                              np.full(ctl.params.Np, gp.signal_variance))
     assert len(x_tips) == 2 and all(t.active for t in x_tips)
     for t in x_tips:
         np.testing.assert_allclose(t.sigma, tube, rtol=1e-12)
     ctl2 = first_cycle(with_margin(base, "estimate_and_gp"), tips)
     states = ctl2.tracker.states()
-    x2 = ctl2._tip_inputs(states, np.zeros((ctl2.params.Np, ctl2.n)),
+    x2 = ctl2.planner.tip_inputs(states, ctl2.est.tip_J, np.zeros((ctl2.params.Np, ctl2.n)),
                           np.full(ctl2.params.Np, gp.signal_variance))
     for t, st in zip(x2, states, strict=True):
         assert st is not None
@@ -103,7 +104,7 @@ def test_the_gp_margin_is_never_looser_than_visionsafe_and_exact_without_varianc
     s0 = (np.array(ctl.last_out.s_px) - ctl.c_px) / ctl.f  # type: ignore[attr-defined]
     sigma = np.asarray(ctl.last_out.plan_sigma_px) / ctl.f  # type: ignore[attr-defined]
     x = VpcInputs(
-        s0=s0, J=ctl._J_last, drift=ctl.kf.s_dot.copy(), mu=np.zeros((p.Np, 2)), sigma=sigma,
+        s0=s0, J=ctl.est.J_last, drift=ctl.est.kf.s_dot.copy(), mu=np.zeros((p.Np, 2)), sigma=sigma,
         q0=np.array(cfg.robot.q_home_rad), u_prev=np.zeros(ctl.n),
         s_bar=np.repeat(s0[None, :], p.Np + 1, axis=0),
     )
