@@ -16,6 +16,10 @@ from pathlib import Path
 
 NAME = "vision"
 HELP = "the camera end: frames -> detector -> undistorted in/keypoints (docs/vision.md)"
+EPILOG = """exit codes: 0 the source ended or the node was stopped (--duration, SIGTERM, Ctrl-C)
+with no fault; 1 the node ended in a fault (its status says why: source lost, detector
+failure, ...); 2 a config or input problem (the vision file, the daemon config, tune's --frame
+or --at), with the reason; 130 interrupted before the node started."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
