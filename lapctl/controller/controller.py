@@ -1,14 +1,12 @@
 """One controller cycle: estimate, learn, predict, build, solve (the daemon, the simulator and
-the evaluation all run this same code)."""
+the evaluation all run this same code). :class:`Controller` orchestrates one part per concern:
+the trocar (:mod:`~lapctl.controller.rcm_state`), the estimate (:mod:`~lapctl.controller.estimate`),
+the GP's samples (:mod:`lapctl.gp.sampler`) and the plan (:mod:`lapctl.vpc.plan`)."""
 
 from __future__ import annotations
 
-import math
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, replace
-from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,124 +14,25 @@ from numpy.typing import NDArray
 from lapctl import accel
 from lapctl.camera.eye_in_hand import EyeInHand
 from lapctl.config.models import LapctlConfig
+from lapctl.controller.estimate import Estimator
+from lapctl.controller.rcm_state import RcmTrack
 from lapctl.controller.types import CycleOutput
-from lapctl.estimation.kalman import ImagePointFilter
-from lapctl.estimation.tips import TipState, TipTracker
-from lapctl.estimation.virtual_point import virtual_point
-from lapctl.gp import ResidualGP, propagate_sigma_s
-from lapctl.gp.horizon import gp_horizon
-from lapctl.kinematics.rcm import RcmModel, RcmState
+from lapctl.estimation.tips import TipTracker
+from lapctl.gp import ResidualGP
+from lapctl.gp.sampler import ResidualSampler
+from lapctl.kinematics.rcm import RcmModel
 from lapctl.kinematics.trocar_adapt import TrocarAdapter
 from lapctl.messages import CycleStatus, KeypointFrame, Target
-from lapctl.vpc.build import build_qp, structure
-from lapctl.vpc.constraints import tip_cbf_rows
-from lapctl.vpc.lean import QpBuilder
-from lapctl.vpc.prediction import predict_free
-from lapctl.vpc.presets import Preset, get_preset
-from lapctl.vpc.problem import QP, RcmLinearization, RcmParams, TipInputs, VpcInputs, VpcParams
+from lapctl.vpc.plan import Planner, ResidualOracle
+from lapctl.vpc.presets import Preset
+from lapctl.vpc.problem import VpcInputs, VpcParams
 from lapctl.vpc.solvers import Workspace, make_workspace
 
 Array = NDArray[np.float64]
-_ZERO_TOL = 1e-12
 
-#: ``oracle(J_f (2, n), U (Np, n), dt_s) -> mu (Np, 2)``: a residual mean from outside the
-#: controller (the simulator's true plant, for the ``oracle`` evaluation variant).
-ResidualOracle = Callable[[Array, Array, float], Array]
-
-
-@dataclass
-class _Frame:
-    capture_s: float
-    z: Array          # tracked point [f-units]
-    depth_m: float
-
-
-@dataclass
-class _TipFrame:
-    capture_s: float
-    points: dict[str, tuple[Array, float | None]]  # id -> (z [f-units], depth_m or None)
-
-
-# Priority rule hysteresis: the tips "cannot both fit" when their predicted separation exceeds
-# the diameter 2 (rho - margin) of the disk their barriers allow, and fit again below this share
-# of it.
-_CONFLICT_ENTER = 1.0
-_CONFLICT_EXIT = 0.9
-# The margins' start covariance under controller.margin_source = "gp" (read only).
-_ZERO_COV = np.zeros((2, 2))
-_ZERO_COV.flags.writeable = False
-
-
-def n_tip_slots(cfg: LapctlConfig) -> int:
-    """Tip slots of the per-tip barrier (0 unless the virtual point of several tips is tracked)."""
-    est = cfg.estimator
-    if est.tracked != "virtual" or not est.tip_barriers:
-        return 0
-    return len(est.tools) or est.max_tips
-
-
-def params_for(cfg: LapctlConfig, preset: Preset) -> VpcParams:
-    """Static QP parameters of ``preset`` under ``cfg`` (radii in f-units)."""
-    r, c = cfg.robot, cfg.controller
-    f = cfg.camera.f_px
-    margin = r.joint_limit_margin_rad
-    nd = NormalDist()
-    rcm = None
-    if r.rcm == "software":
-        assert r.trocar is not None  # the config model requires it
-        tr = r.trocar
-        rcm = RcmParams(
-            tolerance_mm=tr.lateral_tolerance_m * 1e3,
-            insertion_min_mm=tr.insertion_min_m * 1e3,
-            insertion_max_mm=tr.insertion_max_m * 1e3,
-            rho1=tr.slack_linear_weight,
-            rho2=tr.slack_quadratic_weight,
-            weight=tr.error_weight,
-            # Only where the objective leaves the insertion free (the tracking presets): the
-            # comfort presets zoom out to keep the view, within the insertion limits.
-            insertion_weight=tr.insertion_weight if preset.tracking != "comfort" else 0.0,
-        )
-    return VpcParams(
-        preset=preset,
-        n=r.n_joints,
-        Np=c.horizon_np,
-        Nc=c.horizon_nc,
-        dt_s=c.prediction_step_s,
-        loop_dt_s=1.0 / cfg.loop.rate_hz,
-        q_weight=c.q_weight,
-        r_weight=c.r_weight,
-        alpha=c.alpha,
-        beta=c.beta,
-        kappa_s=nd.inv_cdf(c.p_s),
-        kappa_u=nd.inv_cdf(c.p_u),
-        sigma_u_rad_s=c.sigma_u_rad_s,
-        rho1=c.slack_linear_weight,
-        rho2=c.slack_quadratic_weight,
-        r_fov=cfg.fov.radius_px / f,
-        r_comfort=cfg.fov.comfort_radius_px / f,
-        q_min_rad=np.asarray(r.q_min_rad) + margin,
-        q_max_rad=np.asarray(r.q_max_rad) - margin,
-        qd_max_rad_s=np.asarray(r.qd_max_rad_s, dtype=float),
-        qdd_max_rad_s2=np.asarray(r.qdd_max_rad_s2, dtype=float),
-        cbf_form=c.cbf_form,
-        polygon_sides=c.cbf_polygon_sides,
-        rcm=rcm,
-        n_tips=n_tip_slots(cfg),
-        tip_rho1=c.tip_slack_linear_weight,
-        tip_rho2=c.tip_slack_quadratic_weight,
-        tip_margin=c.tip_margin_px / f,
-    )
-
-
-def _rows_active(qp: QP, x: Array, block: str, tol: float = 1e-6) -> bool:
-    """Whether a row of ``block`` of ``qp`` is at one of its bounds at ``x`` (relative ``tol``)."""
-    rows = qp.rows.get(block)
-    if rows is None:
-        return False
-    ax = qp.A[rows] @ x
-    lo, hi = qp.l[rows], qp.u[rows]
-    scale = tol * (1.0 + np.abs(ax))
-    return bool(np.any(ax >= hi - scale) or np.any(ax <= lo + scale))
+_COUNTERS = ("frames", "frames_stale", "frames_out_of_order", "frames_without_point",
+             "gp_samples", "gp_rejected", "solve_failed", "internal_errors", "slack_used",
+             "frames_partial", "points_dropped", "tip_slack_used", "tip_priority_cycles")
 
 
 class Controller:
@@ -156,9 +55,6 @@ class Controller:
         self.cfg = cfg
         self.residual_oracle = residual_oracle
         accel.warm()  # compile / load the kernels now, not in the first cycle
-        #: The lean path (one-pass QP builder, closed-form filter step); False runs the reference
-        #: path (build_qp, filterpy) on the same state: the same results, for before/after figures.
-        self.lean = True
         # Frame-aligned ticks are not evenly spaced: u_0's acceleration row then uses the time
         # since the previous cycle when it is shorter than the period.
         self._uneven_ticks = cfg.loop.tick_align == "frame"
@@ -166,193 +62,93 @@ class Controller:
         self.n = cfg.robot.n_joints
         self.f = cfg.camera.f_px
         self.c_px = np.asarray(cfg.fov_center_px, dtype=float)
-        est = cfg.estimator
-        self.kf = ImagePointFilter(
-            est.measurement_std_px / self.f,
-            est.accel_std_px_s2 / self.f,
-            est.initial_velocity_std_px_s / self.f,
-        )
-        # Virtual point of several tips: one filter per tip (docs/method.md section 5, issue 13).
-        self.virtual = est.tracked == "virtual"
-        self.tracker = TipTracker(
-            list(est.tools), est.max_tips,
-            est.measurement_std_px / self.f, est.accel_std_px_s2 / self.f,
-            est.initial_velocity_std_px_s / self.f, est.max_coast_s, est.fresh_s,
-            cfg.camera.working_depth_m,
-        )
-        self.features = list(cfg.gp.features)
-        dims = {"s": 2, "u": self.n, "q": self.n, "lag": self.n, "lag_image": 2}
-        self.gp = ResidualGP(cfg.gp, n_inputs=sum(dims[k] for k in self.features))
-        self._gp_offline = gp_offline
+        self.counters: dict[str, int] = dict.fromkeys(_COUNTERS, 0)
+        self.gp = ResidualGP(cfg.gp, n_inputs=ResidualSampler.n_inputs(cfg))
         if gp_offline is not None:
             self.gp.set_offline(*gp_offline)
-        self.ws: Workspace = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
-        # The trocar (software RCM: QP rows; mechanical: monitored only).
-        self.rcm: RcmModel | None = (
-            RcmModel.from_config(cfg, self.model.arm) if cfg.robot.trocar is not None else None
-        )
-        self._rcm_rows = cfg.robot.rcm == "software"
-        # Online trocar adaptation from the wall force (robot.trocar.adapt; kept over resets:
-        # the port does not move when the controller restarts).
-        self.trocar_adapter: TrocarAdapter | None = None
-        tr = cfg.robot.trocar
-        if self.rcm is not None and tr is not None and tr.adapt is not None:
-            a = tr.adapt
-            self.trocar_adapter = TrocarAdapter(
-                self.rcm.p_trocar_in_base_m, a.wall_stiffness_n_per_m, a.time_constant_s,
-                a.max_offset_m, a.max_rate_m_s, a.max_model_error_m,
-                self.model.T_camera_in_flange[:3, :3].T, a.pose_scale_rad,
-            )
-        self._loop_dt_s = 1.0 / cfg.loop.rate_hz
-        self.strategy = ""
-        self.set_strategy(strategy or cfg.controller.strategy)
+        self.sampler = ResidualSampler(cfg, self.gp, self.counters)
+        self.est = Estimator(cfg, self.model, self.counters, on_frame=self.sampler.on_frame)
+        self.trocar = RcmTrack(cfg, self.model)
+        ws = make_workspace(cfg.controller.solver, cfg.controller.max_iterations)
+        self.strategy = strategy or cfg.controller.strategy
+        self.planner = Planner(cfg, self.strategy, self.gp, self.sampler, ws, self.counters,
+                               self.over_budget, residual_oracle,
+                               trocar_adapts=self.trocar.adapter is not None)
         # Replaces the solve-time check (solve CPU time [us] -> over budget?) when set: a replay
         # gives the recorded verdicts, so a solve the daemon found too slow is too slow again.
         self.budget_verdict: Callable[[float], bool] | None = None
-        self.counters: dict[str, int] = {
-            "frames": 0,
-            "frames_stale": 0,
-            "frames_out_of_order": 0,
-            "frames_without_point": 0,
-            "gp_samples": 0,
-            "gp_rejected": 0,
-            "solve_failed": 0,
-            "internal_errors": 0,
-            "slack_used": 0,
-            "frames_partial": 0,
-            "points_dropped": 0,
-            "tip_slack_used": 0,
-            "tip_priority_cycles": 0,
-        }
         self.reset()
+
+    # ------------------------------------------------------------------ the parts
+
+    @property
+    def tracker(self) -> TipTracker:
+        return self.est.tracker
+
+    @property
+    def rcm(self) -> RcmModel | None:
+        """The trocar model about the current (adapted) point; None without a trocar."""
+        return self.trocar.rcm
+
+    @property
+    def trocar_adapter(self) -> TrocarAdapter | None:
+        return self.trocar.adapter
+
+    @property
+    def preset(self) -> Preset:
+        return self.planner.preset
+
+    @property
+    def params(self) -> VpcParams:
+        return self.planner.params
+
+    @property
+    def ws(self) -> Workspace:
+        """The QP solver's workspace (replaceable, e.g. by a test's or a benchmark's wrapper)."""
+        return self.planner.ws
+
+    @ws.setter
+    def ws(self, ws: Workspace) -> None:
+        self.planner.ws = ws
 
     # ------------------------------------------------------------------ configuration
 
     def set_strategy(self, name: str) -> None:
         """Switch preset (``classical``, ``fully_tracking``, ``visionsafe``, ``visionsafe_enhanced``)."""
-        preset = get_preset(name)
-        if self.residual_oracle is not None:
-            # The oracle's mean enters the QP as the GP's would (EQpred), with zero variance.
-            preset = replace(preset, gp=True)
-        self.preset = preset
-        self.params = params_for(self.cfg, preset)
-        # The QP is built in one pass into arrays of its own (the same QP as build_qp).
-        self.builder = QpBuilder(self.params)
+        self.planner.set_preset(name)
         self.strategy = name
-        self._U = np.zeros(self.params.nu)
-        self.ws.reset()
-
-    def set_lean(self, lean: bool) -> None:
-        """Run the lean path (True) or the reference path (False) from the next cycle on."""
-        self.lean = lean
-        self.kf.closed_form = lean
 
     def reset(self) -> None:
         """Forget the track, the online GP window, the warm start and the latched target."""
-        self.kf.reset()
+        self.est.reset()
         self.gp.clear_window()
-        self.ws.reset()
-        self._U = np.zeros(self.params.nu)
-        self._pending: list[_Frame] = []
-        self._last_frame: _Frame | None = None
-        self._anchor: _Frame | None = None
-        self._anchor_v = np.zeros(2)
-        self._anchor_s = np.zeros(2)
+        self.planner.reset()
+        self.sampler.reset()
+        self.trocar.reset()
         self._u_applied = np.zeros(self.n)
         self._u_commanded = np.zeros(self.n)
-        self._J_last: Array | None = None
-        self._t_last: float | None = None
-        self._qd_meas_prev: Array | None = None
-        self._qd_now: Array | None = None  # the latest measured joint velocity (lag inputs)
-        self._q: Array | None = None
-        self._depth_m = self.cfg.camera.working_depth_m
-        self._target: Target | None = None
-        self._target_base: Array | None = None
-        self._tips: dict[str, Array] = {}
-        self.tracker.reset()
-        self._tip_J: dict[str, Array] = {}
-        self._pending_tips: list[_TipFrame] = []
-        self._last_tip_capture_s = -np.inf
-        self._pending_kin: tuple[float | None, dict[str, Array]] | None = None
-        self._conflict = False
-        self._interval_ok = True
-        # Per cycle (end time [s], model camera displacement dt J_s u [f-units], applied u,
-        # lag e = u - measured qd, J_s e): what a GP sample between two frames is formed from.
-        self._cmd_disp: deque[tuple[float, Array, Array, Array, Array]] = deque()
-        self._mu_prev = np.zeros((self.params.Np, 2))
-        self._holding = False
-        self._rcm_prev: tuple[Array, Array, Array, Array] | None = None
-        self._d_ref_mm: float | None = None
 
     # ------------------------------------------------------------------ inputs
 
     def on_wall_force(self, f_in_flange_n: Array | None, why: str = "") -> None:
-        """The wall's force on the shaft from the flange F/T sensor [N] (3,), for the trocar
-        adapter (ignored without ``robot.trocar.adapt``); used by the next :meth:`step`.
-        None: no fresh force this cycle, ``why`` says why (the tick: the wrench is stale or
-        never came); the adapted point is then held."""
-        ad = self.trocar_adapter
-        if ad is None:
-            return
-        if f_in_flange_n is None:
-            ad.no_force(why or "no wrench")
-        else:
-            ad.on_force(f_in_flange_n)
+        """The wall's force on the shaft [N] (3,) in ``flange`` for the trocar adapter, or None
+        with the reason (:meth:`RcmTrack.on_wall_force`); used by the next :meth:`step`."""
+        self.trocar.on_wall_force(f_in_flange_n, why)
 
     def on_target(self, target: Target) -> None:
         """The current surgical target; an image-only target is latched in ``base`` at once."""
-        self._target = target
-        if target.p_in_base_m is not None:
-            self._target_base = np.asarray(target.p_in_base_m, dtype=float)
-        elif target.s_px is not None and self._q is not None:
-            self._target_base = self._pixel_to_base(np.asarray(target.s_px), self._depth_m)
-        else:
-            self._target_base = None
+        self.est.on_target(target)
 
     def on_instruments(
         self, tips: dict[str, tuple[float, float, float]], stamp_ns: int | None = None
     ) -> None:
-        """Instrument tip positions in ``base`` [m] (from the instrument arms' kinematics),
-        reported at ``stamp_ns`` (None: now). In virtual mode they are fused into the tips'
-        filters at the next :meth:`step`, measured ``estimator.instruments_latency_s`` earlier."""
-        self._tips = {k: np.asarray(v, dtype=float) for k, v in tips.items()}
-        if self.virtual and self.cfg.estimator.use_instruments:
-            cap = None if stamp_ns is None else stamp_ns * 1e-9
-            self._pending_kin = (cap, dict(self._tips))
+        """Instrument tip positions in ``base`` [m] reported at ``stamp_ns`` (None: now); fused
+        at the next :meth:`step` (virtual mode, :meth:`Estimator.on_instruments`)."""
+        self.est.on_instruments(tips, stamp_ns)
 
     def on_keypoints(self, frame: KeypointFrame, now_ns: int) -> None:
         """Queue a camera frame; it is fused at the next :meth:`step`."""
-        self.counters["frames"] += 1
-        for _, why in frame.dropped:
-            key = f"points_dropped_{why}"
-            self.counters[key] = self.counters.get(key, 0) + 1
-            self.counters["points_dropped"] += 1
-        cap_s = frame.frame_stamp_ns * 1e-9
-        now_s = now_ns * 1e-9
-        est = self.cfg.estimator
-        if now_s - cap_s > est.max_latency_s:
-            self.counters["frames_stale"] += 1
-            return
-        if self.virtual:
-            if cap_s <= self._last_tip_capture_s:
-                self.counters["frames_out_of_order"] += 1
-                return
-            self._last_tip_capture_s = cap_s
-            pts = self._tip_points(frame)
-            if not pts:
-                self.counters["frames_without_point"] += 1
-            self._pending_tips.append(_TipFrame(cap_s, pts))
-            return
-        last = self._pending[-1] if self._pending else self._last_frame
-        if last is not None and cap_s <= last.capture_s:
-            self.counters["frames_out_of_order"] += 1
-            return
-        meas = self._measure(frame)
-        if meas is None:
-            self.counters["frames_without_point"] += 1
-            return
-        s_px, depth = meas
-        self._pending.append(_Frame(cap_s, (s_px - self.c_px) / self.f, depth))
+        self.est.on_keypoints(frame, now_ns)
 
     def note_commanded(self, qd: Array) -> None:
         """Declare ``qd`` [rad/s] as this cycle's intended command (for callers that command the
@@ -366,7 +162,7 @@ class Controller:
         if not np.all(np.isfinite(qd)):
             qd = np.zeros(self.n)
         if np.max(np.abs(qd - self._u_commanded), initial=0.0) > 1e-9:
-            self._interval_ok = False
+            self.sampler.invalidate()
         self._u_applied = qd.copy()
 
     def over_budget(self, solve_cpu_us: float) -> bool:
@@ -399,690 +195,70 @@ class Controller:
                     qd_meas = None
             return self._step(np.asarray(q, dtype=float), now_ns, t0, qd_meas)
         except Exception as e:  # a cycle never raises: zero velocity and the reason
-            self.ws.reset()
-            self._U = np.zeros(self.params.nu)  # never linearize about a bad solution
-            self._mu_prev = np.zeros((self.params.Np, 2))
+            self.planner.fail()  # never linearize about a bad solution
             self._u_commanded = np.zeros(self.n)
             self.counters["internal_errors"] += 1
             return CycleOutput(qd=np.zeros(self.n), status=CycleStatus.INTERNAL_ERROR,
                                error=f"{type(e).__name__}: {e}")
 
     def _step(self, q: Array, now_ns: int, t0: int, qd_meas: Array | None) -> CycleOutput:
-        p = self.params
         t_s = now_ns * 1e-9
         zero = np.zeros(self.n)
+        est = self.est
         loop_dt: float | None = None
-        if self._uneven_ticks and self._t_last is not None:
-            gap = t_s - self._t_last
-            if 0.0 < gap < p.loop_dt_s * (1.0 - 1e-6):  # not a float-rounded period
+        if self._uneven_ticks and est.t_last_s is not None:
+            gap = t_s - est.t_last_s
+            if 0.0 < gap < self.params.loop_dt_s * (1.0 - 1e-6):  # not a float-rounded period
                 loop_dt = gap
         if q.shape != (self.n,) or not np.all(np.isfinite(q)):
             self._u_commanded = zero
             return CycleOutput(qd=zero, status=CycleStatus.NO_STATE, error="bad joint state")
-        self._q = q
-        rcm_st: RcmState | None = None
-        rcm_err = float("nan")
-        rcm_gap = 0.0
-        if self.rcm is not None:
-            T, J_b, J_r = self.model.camera_jacobians(q)
-            ad = self.trocar_adapter
-            if ad is not None:
-                if not np.any(self._u_applied):
-                    if ad.has_force:  # (a stale wrench keeps its own reason)
-                        ad.hold()  # the arm at rest (or held) does not follow the point
-                else:
-                    p_old = ad.p_hat
-                    p_new = ad.step(T, T[:3, :3] @ self.rcm.axis_in_camera, self._loop_dt_s, q)
-                    if p_new is not p_old:
-                        self.rcm = self.rcm.with_trocar(p_new)
-            rcm_st = self.rcm.state_from_pose(T, J_b)
-            rcm_err = rcm_st.error_m
-            rcm_gap = self._rcm_gap(q, rcm_st)
-        else:
-            T, J_r = self.model.camera_jacobian(q)
-
-        # Estimation: roll the filter forward with the camera motion applied since last cycle.
-        if self._t_last is not None and self._J_last is not None:
-            dt = t_s - self._t_last
-            if dt > 0:
-                # Realized joint velocity over the last interval: the mean of the two
-                # measurements when the robot reports them, else the command.
-                if qd_meas is not None and self._qd_meas_prev is not None:
-                    v = 0.5 * (qd_meas + self._qd_meas_prev)
-                else:
-                    v = self._u_applied
-                self.kf.predict(t_s, dt * (self._J_last @ v))
-                if self.virtual:
-                    self.tracker.predict(
-                        t_s, {k: dt * (Jk @ v) for k, Jk in self._tip_J.items()}
-                    )
-                # EQy forms the GP targets against the model's prediction, which uses the
-                # command: friction and cable lag stay in what the GP learns.
-                e = self._u_applied - v
-                self._cmd_disp.append((t_s, dt * (self._J_last @ self._u_applied),
-                                       self._u_applied, e, self._J_last @ e))
-                while self._cmd_disp and self._cmd_disp[0][0] < t_s - 1.0:
-                    self._cmd_disp.popleft()
-        self._qd_meas_prev = qd_meas
-        self._qd_now = qd_meas
-        self._t_last = t_s
-        if self.virtual:
-            self.tracker.t_s = t_s
-            self._fuse_tips(T, t_s)
-        for fr in self._pending:
-            self._fuse(fr, t_s)
-        self._pending.clear()
-
-        tips: list[TipState | None] = []
-        common: dict[str, object] = {}
-        if self.trocar_adapter is not None:
-            common["trocar_in_base_m"] = self.trocar_adapter.p_hat
-        if rcm_st is not None:
-            common["rcm_linearization"] = (
-                rcm_st.lateral_m, rcm_st.J_lateral,
-                math.sqrt(rcm_err * rcm_err + rcm_st.insertion_m * rcm_st.insertion_m))
-        if self.virtual:
-            tips = self.tracker.states()
-            vs = self._virtual_state(T, J_r, tips)
-            if vs is None:
-                self._u_commanded = zero
-                self._J_last = None
-                self._tip_J = {}
-                self._U[:] = 0.0
-                return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error="no tip tracked",
-                                   rcm_error_m=rcm_err, rcm_gap_m=rcm_gap)
-            s0, drift, Sigma0, J, self._depth_m, vp_fresh = vs
-            common["tips_px"] = {
-                st.id: (float(self.c_px[0] + self.f * st.s[0]),
-                        float(self.c_px[1] + self.f * st.s[1]))
-                for st in tips if st is not None
-            }
-            common["tips_fresh"] = {st.id: st.fresh for st in tips if st is not None}
-            common["tips_sigma_px"] = {
-                st.id: float(self.f * np.sqrt(max(float(np.linalg.eigvalsh(st.cov)[-1]), 0.0)))
-                for st in tips if st is not None
-            }
-            common["vp_fresh"] = vp_fresh
-        else:
-            coast_limit = self.cfg.watchdog.keypoint_timeout_s
-            if not self.kf.initialized or t_s - self.kf.last_update_s > coast_limit:
-                if self.kf.initialized and t_s - self.kf.last_update_s > 4 * coast_limit:
-                    self.kf.reset()
-                self._u_commanded = zero
-                self._J_last = None
-                self._U[:] = 0.0
-                return CycleOutput(
-                    qd=zero, status=CycleStatus.VIEW_LOST, error="no recent keypoints",
-                    rcm_error_m=rcm_err, rcm_gap_m=rcm_gap,
-                )
-            s0 = self.kf.s.copy()
-            s0_px = self.c_px + self.f * s0
-            J = self.model.image_jacobian(s0_px, self._depth_m, J_r) / self.f
-            drift = self.kf.s_dot.copy()
-            Sigma0 = self.kf.position_cov
-            last = self._last_frame
-            common["vp_fresh"] = last is not None and t_s - last.capture_s <= self.cfg.estimator.fresh_s
-        s0_px = self.c_px + self.f * s0
-        self._J_last = J
+        est.q = q
+        rc = self.trocar.step(q, self._u_applied)
+        # Estimation: roll the filters forward with the camera motion since the last cycle,
+        # fuse the queued inputs (each frame of the tracked point may give a GP sample).
+        moved = est.advance(t_s, qd_meas, self._u_applied)
+        if moved is not None:
+            self.sampler.on_cycle(t_s, moved.dt_s, moved.J, self._u_applied, moved.v)
+        self.sampler.qd_now = qd_meas
+        est.fuse(rc.T, t_s)
+        view = est.view(rc.T, rc.J_r, t_s)
+        if view is None:
+            self._u_commanded = zero
+            self.planner.clear()
+            return CycleOutput(qd=zero, status=CycleStatus.VIEW_LOST, error=est.lost_reason,
+                               rcm_error_m=rc.error_m, rcm_gap_m=rc.gap_m)
         t1 = time.perf_counter_ns()
-
-        # Linearization trajectory: the previous solution shifted by one step.
-        U_shift = np.concatenate([self._U[self.n :], self._U[-self.n :]])
-        blocks = U_shift.reshape(p.Nc, self.n)
-        steps = blocks[np.minimum(np.arange(p.Np), p.Nc - 1)]  # (Np, n)
-        vel = steps @ J.T + drift[None, :] + self._mu_prev
-        s_bar = np.empty((p.Np + 1, 2))
-        s_bar[0] = s0
-        s_bar[1:] = s0 + p.dt_s * np.cumsum(vel, axis=0)
-
-        # GP: mean and variance along the horizon at the linearization points (EQpred, EQcov).
-        var_gp: Array | None = None  # GP variances along the horizon, when the GP is used
-        if self.residual_oracle is not None:
-            mu = np.asarray(self.residual_oracle(J, steps, p.dt_s), dtype=float)
-            sigma = np.zeros(p.Np + 1)
-        elif self.preset.gp:
-            lag = self._lag_along(steps, p.dt_s, J)
-            Z = self._features(s_bar[:-1], steps, q, lag)
-            gpc = self.cfg.gp
-            realized = None if lag is None else (steps - lag[0]) @ J.T
-            mu, var_gp, sigma = gp_horizon(
-                self.gp, Z, steps @ J.T, realized, self._margin_cov(Sigma0), p.dt_s,
-                gpc.mean_max_ratio, gpc.min_confidence, gpc.process_noise_variance)
-        else:
-            mu = np.zeros((p.Np, 2))
-            sigma = np.zeros(p.Np + 1)
-        tip_inputs = self._tip_inputs(tips, steps, var_gp)
-        self._mu_prev = mu
-        t2 = time.perf_counter_ns()
-
-        target_s, J_target = None, None
-        if self.preset.tracking == "target":
-            target_s, J_target = self._target_feature(T, J_r, s0_px)
-
-        h_px2 = float(self.cfg.fov.radius_px**2 - np.sum((s0_px - self.c_px) ** 2))
-        sigma_px = float(sigma[1] * self.f)
-        rcm_lin = None
-        if self._rcm_rows and rcm_st is not None:
-            B = rcm_st.basis
-            if self._d_ref_mm is None:  # the insertion autonomy starts at is the one held
-                self._d_ref_mm = 1e3 * rcm_st.insertion_m
-            J_lat, J_ins = rcm_st.J_lateral, rcm_st.J_insertion
-            J_pt = None if self.trocar_adapter is None else self.trocar_adapter.point_jacobian()
-            if J_pt is not None:
-                # The adapted point moves with the pose (the pose map): e = (I - z z^T)(p_t - p_c)
-                # and d = -z^T (p_t - p_c) gain its rate, so the plan follows the moving point.
-                z = rcm_st.axis
-                zJ = z @ J_pt
-                J_lat = J_lat + (J_pt - z[:, None] * zJ[None, :])
-                J_ins = J_ins - zJ
-            rcm_lin = RcmLinearization(
-                e0_mm=1e3 * (B.T @ rcm_st.lateral_m), J_mm=1e3 * (B.T @ J_lat),
-                d0_mm=1e3 * rcm_st.insertion_m, Jd_mm=1e3 * J_ins,
-                d_ref_mm=self._d_ref_mm,
-            )
+        # Planning: the horizon, then the QP on this cycle's inputs.
+        h = self.planner.horizon(view, q)
+        target, J_target = (est.target_feature(rc.T, rc.J_r, view.s0)
+                            if self.preset.tracking == "target" else (None, None))
         x = VpcInputs(
-            s0=s0, J=J, drift=drift, mu=mu, sigma=sigma, q0=q, u_prev=self._u_applied,
-            s_bar=s_bar, target=target_s, J_target=J_target, rcm=rcm_lin, tips=tip_inputs,
-            loop_dt_s=loop_dt,
+            s0=view.s0, J=view.J, drift=view.drift, mu=h.mu, sigma=h.sigma, q0=q,
+            u_prev=self._u_applied, s_bar=h.s_bar, target=target, J_target=J_target,
+            rcm=self.trocar.linearization(rc.state), tips=h.tips, loop_dt_s=loop_dt,
         )
-        common.update({
-            "s_px": (float(s0_px[0]), float(s0_px[1])),
-            "h_px2": h_px2,
-            "sigma_s_px": sigma_px,
-            "rcm_error_m": rcm_err,
-            "rcm_gap_m": rcm_gap,
-        })
-        if self._conflict:
-            common["tip_priority"] = self._priority_id(tips)
-            self.counters["tip_priority_cycles"] += 1
-
-        if self._inactive(x, mu):
-            self._U[:] = 0.0
-            self._u_commanded = zero
-            common["s_next_px"] = self._next_px(x, mu, zero)
-            end = self.c_px + self.f * (
-                x.s0 + p.dt_s * (p.Np * x.drift + (np.sum(mu, axis=0) if self._uses_mu else 0.0))
-            )
-            common["s_horizon_px"] = (float(end[0]), float(end[1]))
-            free = np.empty((p.Np + 1, 2))
-            free[0] = x.s0
-            free[1:] = predict_free(x.s0, x.drift, mu if self._uses_mu else np.zeros_like(mu),
-                                    p.dt_s)
-            common["plan_px"] = self.c_px + self.f * free
-            common["plan_sigma_px"] = self.f * sigma
-            t_end = time.perf_counter_ns()
-            return CycleOutput(
-                qd=zero, status=CycleStatus.INACTIVE, active=False,
-                stage_us={"estimate": (t1 - t0) / 1e3, "gp": (t2 - t1) / 1e3,
-                          "build": 0.0, "solve": 0.0, "total": (t_end - t0) / 1e3},
-                **common,  # type: ignore[arg-type]
-            )
-
-        qp = self.builder.build(x) if self.lean else build_qp(p, x)
-        t3 = time.perf_counter_ns()
-        c3 = time.thread_time_ns()
-        sol = self.ws.solve(qp)
-        c4 = time.thread_time_ns()
-        t4 = time.perf_counter_ns()
-        solve_cpu_us = (c4 - c3) / 1e3
-        stage = {"estimate": (t1 - t0) / 1e3, "gp": (t2 - t1) / 1e3,
-                 "build": (t3 - t2) / 1e3, "solve": (t4 - t3) / 1e3, "solve_cpu": solve_cpu_us}
-        solve_us = float(sol.extras.get("solve_us", (t4 - t3) / 1e3))
-        too_slow = self.over_budget(solve_cpu_us)
-        if not sol.found or sol.x is None or too_slow or not np.all(np.isfinite(sol.x)):
-            self.counters["solve_failed"] += 1
-            self._U[:] = 0.0
-            self._u_commanded = zero
-            self.ws.reset()
-            why = "solve over budget" if too_slow and sol.found else str(sol.extras.get("status"))
-            stage["total"] = (time.perf_counter_ns() - t0) / 1e3
-            return CycleOutput(
-                qd=zero, status=CycleStatus.SOLVE_FAILED, solve_us=solve_us,
-                solve_cpu_us=solve_cpu_us, stage_us=stage, error=why,
-                **common,  # type: ignore[arg-type]
-            )
-        xs = np.asarray(sol.x, dtype=float)
-        self._U = xs[: p.nu].copy()
-        u0 = np.clip(xs[: self.n], -p.qd_max_rad_s, p.qd_max_rad_s)
-        eps = xs[p.nu : p.nu + p.Np]
-        slack = float(np.max(eps, initial=0.0))
-        rcm_slack_mm = float(xs[-1]) if p.rcm is not None else 0.0
-
-        slack_used = slack > 1e-6
-        if slack_used:
-            self.counters["slack_used"] += 1
-        if p.n_tips:
-            tip_slack = float(np.max(xs[p.nu + p.Np : p.nu + p.Np + p.n_tips], initial=0.0))
-            common["tip_slack"] = tip_slack
-            if tip_slack > 1e-6:
-                self.counters["tip_slack_used"] += 1
-        gap = self._cbf_gap(x, mu, sigma, u0, s_bar)
-        self._u_commanded = u0.copy()
-        common["s_next_px"] = self._next_px(x, mu, u0)
-        plan = np.empty((p.Np + 1, 2))
-        plan[0] = x.s0
-        plan[1:] = qp.S0 + (qp.Gamma @ self._U).reshape(p.Np, 2)
-        plan = self.c_px + self.f * plan
-        common["s_horizon_px"] = (float(plan[-1, 0]), float(plan[-1, 1]))
-        common["plan_px"] = plan
-        common["plan_sigma_px"] = self.f * sigma
-        barrier = _rows_active(qp, xs, "cbf") or _rows_active(qp, xs, "tips")
-        common["plan_qd_rad_s"] = self._U.reshape(-1, self.n).copy()
-        stage["total"] = (time.perf_counter_ns() - t0) / 1e3
+        plan = self.planner.solve(x, h, t0, t1)
+        self._u_commanded = plan.qd.copy() if plan.status is CycleStatus.OK else plan.qd
         return CycleOutput(
-            qd=u0, status=CycleStatus.OK, slack=slack, slack_used=slack_used, cbf_gap=gap,
-            rcm_slack_mm=rcm_slack_mm,
-            solve_us=solve_us, solve_cpu_us=solve_cpu_us, active=True, stage_us=stage,
-            cbf_active=barrier,
-            **common,  # type: ignore[arg-type]
+            **vars(plan), **self.trocar.outputs(rc), vp_fresh=view.fresh,
+            tips_px=view.tips_px, tips_fresh=view.tips_fresh, tips_sigma_px=view.tips_sigma_px,
+            rcm_error_m=rc.error_m, rcm_gap_m=rc.gap_m,
         )
 
-    # ------------------------------------------------------------------ pieces
+    # ------------------------------------------------------------------ queries
 
-    @property
-    def _uses_mu(self) -> bool:
-        return self.preset.gp or self.residual_oracle is not None
+    def tracker_depth(self, tip_id: str, default: float) -> float:
+        """The depth [m] the tip's track holds (``default`` without a track)."""
+        return self.est.tracker_depth(tip_id, default)
 
     def gp_at(self, u: Array) -> tuple[Array, float] | None:
         """GP posterior ``(mean (2,) [f-units/s], variance [(f-units/s)^2])`` at the current
         estimate, joint angles and command ``u`` (n,); None without an estimate or a joint state.
 
         The GP's own answer, whatever the preset; for evaluation against the true residual."""
-        if self._q is None or not self.kf.initialized:
+        est = self.est
+        if est.q is None or not est.kf.initialized:
             return None
-        uu = np.asarray(u, dtype=float)[None, :]
-        J = self._J_last if self._J_last is not None else np.zeros((2, self.n))
-        lag = self._lag_along(uu, self.params.loop_dt_s, J)
-        z = self._features(self.kf.s[None, :], uu, self._q, lag)
-        mean, var = self.gp.predict(z)
-        return mean[0].copy(), float(var[0])
-
-    def _features(
-        self, S: Array, U: Array, q: Array, lag: tuple[Array, Array] | None = None
-    ) -> Array:
-        """GP inputs ``z`` (m, D) from points S (m, 2), inputs U (m, n), the joints q (n,) and
-        the lag inputs ``(E (m, n) [rad/s], J_s E (m, 2) [f-units/s])`` (None: zero)."""
-        cols: list[Array] = []
-        m = S.shape[0]
-        for k in self.features:
-            if k == "s":
-                cols.append(S)
-            elif k == "u":
-                cols.append(U)
-            elif k == "q":
-                cols.append(np.broadcast_to(q, (m, self.n)))
-            elif k == "lag":
-                cols.append(lag[0] if lag is not None else np.zeros((m, self.n)))
-            else:
-                cols.append(lag[1] if lag is not None else np.zeros((m, 2)))
-        return np.hstack(cols)
-
-    def _lag_along(self, steps: Array, dt_s: float, J: Array) -> tuple[Array, Array] | None:
-        """Lag inputs along a plan ``steps`` (m, n) of ``dt_s`` each: the mean over each step of
-        ``e = u_i - qd``, with ``qd`` starting at the measured joint velocity and following
-        the command through a first-order lag of ``gp.lag_time_constant_s`` (the response the
-        GP's lag inputs describe), and ``J_s e`` (m, 2) with ``J`` (2, n). None without lag
-        features; zero lag without a measured joint velocity."""
-        if "lag" not in self.features and "lag_image" not in self.features:
-            return None
-        E = np.zeros_like(steps)
-        if self._qd_now is not None:
-            tau = self.cfg.gp.lag_time_constant_s
-            a = math.exp(-dt_s / tau)
-            mean_share = tau / dt_s * (1.0 - a)  # mean of exp(-t / tau) over one step
-            v = self._qd_now.copy()
-            for i, w in enumerate(steps):
-                E[i] = (w - v) * mean_share  # u - mean qd = (w - v0) x mean of the decay
-                v = w + (v - w) * a
-        return E, E @ J.T
-
-    def _inactive(self, x: VpcInputs, mu: Array) -> bool:
-        """True when zero velocity is optimal: dead-band mode, the zero-input prediction stays
-        inside the comfort disk, and stopping now respects the acceleration limit."""
-        p = self.params
-        if (self.trocar_adapter is not None and x.rcm is not None and p.rcm is not None
-                and float(x.rcm.e0_mm @ x.rcm.e0_mm) > (0.25 * p.rcm.tolerance_mm) ** 2):
-            # The adapted trocar moved off the shaft: the RCM cost wants the arm to follow
-            # (without it the integrator walks on the sensor noise while the arm stays still).
-            return False
-        if self.preset.tracking == "target":
-            return self._target_reached(x)
-        if self.preset.tracking != "comfort":
-            return False
-        if np.any(np.abs(x.u_prev) > p.qdd_max_rad_s2 * p.loop_dt_s + _ZERO_TOL):
-            return False
-        S0 = predict_free(x.s0, x.drift, mu, p.dt_s)
-        r_in = p.r_comfort
-        if self.preset.gp:
-            # Keep the margins of the enhanced preset satisfied by the zero input too.
-            r_in = min(r_in, float(np.min(p.r_fov - max(p.beta, p.kappa_s) * x.sigma[1:])))
-        inside = float(np.max(np.sum(S0 * S0, axis=1))) <= r_in * r_in
-        if not (inside and float(x.s0 @ x.s0) <= p.r_comfort**2):
-            return False
-        if p.n_tips and any(t.active for t in x.tips):
-            # Zero input must satisfy every tip's barrier too (the QP is skipped).
-            _, _, b = tip_cbf_rows(p, x, structure(p).C)
-            if float(np.min(b)) < 0.0:
-                return False
-        return True
-
-    def _target_reached(self, x: VpcInputs) -> bool:
-        """Classical VPC holds still at the target: its image within ``target_tolerance_px`` of
-        the FoV centre (and again only beyond twice that), and stopping is within the
-        acceleration limit."""
-        p = self.params
-        if x.target is None or np.any(np.abs(x.u_prev) > p.qdd_max_rad_s2 * p.loop_dt_s + _ZERO_TOL):
-            self._holding = False
-            return False
-        err_px = float(np.linalg.norm(x.target)) * self.f
-        tol = self.cfg.controller.target_tolerance_px
-        self._holding = err_px <= (2.0 * tol if self._holding else tol)
-        return self._holding
-
-    def _next_px(self, x: VpcInputs, mu: Array, u0: Array) -> tuple[float, float]:
-        """EQpred one loop period ahead with the command ``u0`` [px]."""
-        m0 = mu[0] if self._uses_mu else 0.0
-        s1 = x.s0 + self.params.loop_dt_s * (x.J @ u0 + x.drift + m0)
-        px = self.c_px + self.f * s1
-        return (float(px[0]), float(px[1]))
-
-    def _cbf_gap(self, x: VpcInputs, mu: Array, sigma: Array, u0: Array, s_bar: Array) -> float:
-        """Exact minus linearized first-step CBF value (EQ114): ``|s_1 - s_bar_1|^2`` [f-units^2]."""
-        if not self.preset.cbf:
-            return 0.0
-        p = self.params
-        m0 = mu[0] if self._uses_mu else 0.0
-        s1 = x.s0 + p.dt_s * (x.J @ u0 + x.drift + m0)
-        d = s1 - s_bar[1]
-        return float(d @ d)
-
-    def _rcm_gap(self, q: Array, st: RcmState) -> float:
-        """Exact minus linearized lateral RCM error over the step actually taken since the last
-        cycle: ``|e(q) - (e(q_prev) + J_e(q_prev) (q - q_prev))|`` [m] (the rows' exactness
-        check, second order in the step; free: ``e(q)`` is needed anyway). 0 on the first cycle.
-        """
-        prev = self._rcm_prev
-        assert self.rcm is not None
-        p_t = self.rcm.p_trocar_in_base_m
-        self._rcm_prev = (q.copy(), st.lateral_m, st.J_lateral, p_t)
-        if prev is None:
-            return 0.0
-        q_p, e_p, J_p, p_p = prev
-        d = st.lateral_m - (e_p + J_p @ (q - q_p))
-        if p_p is not p_t:  # an adapted trocar point: e is affine in it, (I - z z^T) dp
-            dp = p_t - p_p
-            d -= dp - (st.axis @ dp) * st.axis
-        return float(np.sqrt(d @ d))
-
-    def _pixel_to_base(self, s_px: Array, depth_m: float) -> Array:
-        assert self._q is not None
-        T = self.model.camera_pose(self._q)
-        p_cam = self.model.camera.backproject(s_px, depth_m)
-        return np.asarray(T[:3, :3] @ p_cam + T[:3, 3], dtype=float)
-
-    def _target_px(self, T: Array) -> tuple[Array, float] | None:
-        if self._target_base is None:
-            return None
-        p_cam = T[:3, :3].T @ (self._target_base - T[:3, 3])
-        if p_cam[2] <= 1e-6:
-            return None
-        return self.model.camera.project(p_cam), float(p_cam[2])
-
-    def _target_feature(self, T: Array, J_r: Array, s0_px: Array) -> tuple[Array, Array]:
-        """Classical VPC's feature: the target (or the first tracked point, latched in ``base``)."""
-        if self._target_base is None:
-            self._target_base = self._pixel_to_base(s0_px, self._depth_m)
-        tp = self._target_px(T)
-        if tp is None:
-            raise ValueError("target behind the camera")
-        s_px, d = tp
-        J_t = self.model.image_jacobian(s_px, d, J_r) / self.f
-        return (s_px - self.c_px) / self.f, J_t
-
-    def _measure(self, frame: KeypointFrame) -> tuple[Array, float] | None:
-        """The tracked point [px] and its depth [m] of a frame, or None when it is not visible."""
-        est, cam = self.cfg.estimator, self.cfg.camera
-
-        def depth_of(d: float | None) -> float:
-            if d is not None and cam.min_depth_m <= d <= cam.max_depth_m:
-                return float(d)
-            return cam.working_depth_m
-
-        pts = [k for k in frame.points if k.conf >= est.min_confidence]
-        if est.tracked == "tip":
-            for k in pts:
-                if k.id == est.tip_id:
-                    return np.array([k.u_px, k.v_px]), depth_of(k.depth_m)
-            return None
-        target_id = self._target.id if self._target is not None else None
-        tips = {
-            k.id: (np.array([k.u_px, k.v_px]), depth_of(k.depth_m))
-            for k in pts
-            if k.id != target_id
-        }
-        tgt = None
-        if self._target is not None and self._q is not None:
-            if self._target_base is None and self._target.s_px is not None:
-                self.on_target(self._target)
-            tp = self._target_px(self.model.camera_pose(self._q))
-            if tp is not None:
-                tgt = tp
-        vp = virtual_point(tips, tgt, est.target_weight_max, est.target_weight_distance_px)
-        if vp is None:
-            return None
-        return vp.s_px, vp.depth_m
-
-    # ------------------------------------------------------------------ tips (virtual mode)
-
-    def _tip_points(self, frame: KeypointFrame) -> dict[str, tuple[Array, float | None]]:
-        """The frame's instrument points by id [f-units] (target and low-confidence left out)."""
-        est, cam = self.cfg.estimator, self.cfg.camera
-        target_id = self._target.id if self._target is not None else None
-        out: dict[str, tuple[Array, float | None]] = {}
-        for k in frame.points:
-            if k.conf < est.min_confidence or k.id == target_id:
-                continue
-            d = k.depth_m
-            if d is not None and not cam.min_depth_m <= d <= cam.max_depth_m:
-                d = None
-            out[k.id] = ((np.array([k.u_px, k.v_px]) - self.c_px) / self.f, d)
-        return out
-
-    def _fuse_tips(self, T: Array, t_s: float) -> None:
-        """Fuse queued kinematic reports and camera frames into the tips' filters; a frame that
-        measured every live tip also becomes a virtual-point frame (Kalman + GP samples)."""
-        tr = self.tracker
-        est = self.cfg.estimator
-        if self._pending_kin is not None:
-            stamp_s, tips = self._pending_kin
-            self._pending_kin = None
-            cap = (t_s if stamp_s is None else min(stamp_s, t_s)) - est.instruments_latency_s
-            R, o = T[:3, :3], T[:3, 3]
-            for tid, p_base in tips.items():
-                p_cam = R.T @ (p_base - o)
-                d = float(p_cam[2])
-                if d < 1e-3:  # behind or at the lens: no image point
-                    continue
-                z = (self.model.camera.project(p_cam) - self.c_px) / self.f
-                std = est.instruments_std_m / d  # [f-units]: f * std / d / f
-                tr.update_kinematic(tid, z, cap, std * std, d)
-        for fr in self._pending_tips:
-            for tid, (z, dz) in fr.points.items():
-                tr.update_camera(tid, z, fr.capture_s, dz)
-            live = [st.id for st in tr.states() if st is not None]
-            if live and all(tid in fr.points for tid in live):
-                vp = self._vp_measure(T, {tid: fr.points[tid] for tid in live}, fr.capture_s)
-                if vp is not None:
-                    self._pending.append(vp)
-            elif fr.points:
-                self.counters["frames_partial"] += 1
-        self._pending_tips.clear()
-
-    def _vp_measure(
-        self, T: Array, pts: dict[str, tuple[Array, float | None]], capture_s: float
-    ) -> _Frame | None:
-        """The virtual point measured by one frame that saw every live tip (for the GP)."""
-        wd = self.cfg.camera.working_depth_m
-        tips = {
-            k: (self.c_px + self.f * z, d if d is not None else self.tracker_depth(k, wd))
-            for k, (z, d) in pts.items()
-        }
-        est = self.cfg.estimator
-        vp = virtual_point(
-            tips, self._target_px(T), est.target_weight_max, est.target_weight_distance_px
-        )
-        if vp is None:
-            return None
-        return _Frame(capture_s, (vp.s_px - self.c_px) / self.f, vp.depth_m)
-
-    def tracker_depth(self, tip_id: str, default: float) -> float:
-        """The depth [m] the tip's track holds (``default`` without a track)."""
-        st = self.tracker.live().get(tip_id)
-        return default if st is None else st.depth_m
-
-    def _virtual_state(
-        self, T: Array, J_r: Array, tips: list[TipState | None]
-    ) -> tuple[Array, Array, Array, Array, float, bool] | None:
-        """``(s0, drift, Sigma0, J, depth_m, fresh)`` of ``p_v`` formed from the tips' STATES
-        (not from what is visible now): weights as in :func:`virtual_point` over the live
-        tracks; ``J = sum w_j J_j (+ w_l J_target)``, ``Sigma0 = sum w_j^2 P_j``."""
-        live = [st for st in tips if st is not None]
-        if not live:
-            return None
-        est = self.cfg.estimator
-        tgt = self._target_px(T)
-        px = {st.id: (self.c_px + self.f * st.s, st.depth_m) for st in live}
-        vp = virtual_point(px, tgt, est.target_weight_max, est.target_weight_distance_px)
-        assert vp is not None
-        n = self.n
-        J = np.zeros((2, n))
-        drift = np.zeros(2)
-        Sigma0 = np.zeros((2, 2))
-        self._tip_J = {}
-        for st in live:
-            w = vp.weights.get(st.id, 0.0)
-            Jj = self.model.image_jacobian(px[st.id][0], st.depth_m, J_r) / self.f
-            self._tip_J[st.id] = Jj
-            J += w * Jj
-            drift += w * st.s_dot
-            Sigma0 += w * w * st.cov
-        w_l = vp.weights.get("target", 0.0)
-        if w_l > 0.0 and tgt is not None:
-            J += w_l * self.model.image_jacobian(tgt[0], tgt[1], J_r) / self.f
-        fresh = all(st.fresh for st in live)
-        return (vp.s_px - self.c_px) / self.f, drift, Sigma0, J, float(vp.depth_m), fresh
-
-    def _priority_id(self, tips: list[TipState | None]) -> str:
-        """The tip that keeps its barrier when the tips cannot all fit (the active tool,
-        ``estimator.priority_tip`` or else ``tip_id``; without its track, the first live slot)."""
-        est = self.cfg.estimator
-        want = est.priority_tip or est.tip_id
-        live = [st.id for st in tips if st is not None]
-        return want if want in live else (live[0] if live else "")
-
-    def _margin_cov(self, cov: Array) -> Array:
-        """The start covariance (2, 2) [f-units^2] of EQcov for the margins: the filter's
-        ``cov`` under ``controller.margin_source = "estimate_and_gp"``, zero under ``"gp"``
-        (only the GP's posterior variance and the process noise widen the margin)."""
-        if self.cfg.controller.margin_source == "gp":
-            return _ZERO_COV
-        return cov
-
-    def _tip_inputs(
-        self, tips: list[TipState | None], steps: Array, var: Array | None
-    ) -> tuple[TipInputs, ...]:
-        """The per-tip barrier slots (:class:`TipInputs`), with the priority rule applied."""
-        p = self.params
-        if not p.n_tips:
-            return ()
-        out: list[TipInputs] = []
-        ends: dict[str, Array] = {}
-        sig_min = np.inf
-        for slot in range(p.n_tips):
-            st = tips[slot] if slot < len(tips) else None
-            Jj = None if st is None else self._tip_J.get(st.id)
-            if st is None or Jj is None:
-                z2 = np.zeros(2)
-                out.append(TipInputs(z2, np.zeros((2, self.n)), z2, np.zeros((p.Np + 1, 2)),
-                                     np.zeros(p.Np + 1), active=False))
-                continue
-            vel = steps @ Jj.T + st.s_dot[None, :] + self._mu_prev
-            sb = np.empty((p.Np + 1, 2))
-            sb[0] = st.s
-            sb[1:] = st.s + p.dt_s * np.cumsum(vel, axis=0)
-            if var is not None:
-                sig = propagate_sigma_s(self._margin_cov(st.cov), var, p.dt_s,
-                                        self.cfg.gp.process_noise_variance)
-            else:
-                sig = np.zeros(p.Np + 1)
-            sig_min = min(sig_min, float(sig[-1]))
-            ends[st.id] = sb[-1]
-            out.append(TipInputs(st.s.copy(), Jj, st.s_dot.copy(), sb, sig))
-        # Priority rule: tips farther apart than (a share of) the view's diameter cannot both
-        # stay inside; only the priority tip keeps its barrier (the others' rows go inert).
-        rho = p.r_fov - (p.beta * sig_min if var is not None and np.isfinite(sig_min) else 0.0)
-        rho = max(rho - p.tip_margin, p.rho_min_fraction * p.r_fov)
-        prio = self._priority_id(tips)
-        far = False
-        if prio in ends and len(ends) > 1:
-            sep = max(float(np.linalg.norm(e - ends[prio])) for e in ends.values())
-            share = _CONFLICT_EXIT if self._conflict else _CONFLICT_ENTER
-            far = sep > share * 2.0 * rho
-        self._conflict = far
-        if far:
-            out = [
-                t if (slot < len(tips) and tips[slot] is not None and tips[slot].id == prio)  # type: ignore[union-attr]
-                else TipInputs(t.s0, t.J, t.drift, t.s_bar, t.sigma, active=False)
-                for slot, t in enumerate(out)
-            ]
-        return tuple(out)
-
-    def _fuse(self, fr: _Frame, t_s: float) -> None:
-        """Kalman update with a frame, then maybe a GP residual sample (EQy).
-
-        A sample spans from an anchor frame to the first frame at least
-        ``gp.min_sample_interval_s`` later (several camera frames: per-frame differences of
-        noisy detections would teach the GP the noise, docs/method.md section 6):
-        ``y = (z_b - z_a - sum dt J_s u - T s_dot_inst) / T`` [f-units/s] with the sum over the cycles
-        between the two captures, ``z = [s_a; mean u; q; mean lag]`` over the same cycles.
-        """
-        anchor = self._anchor
-        self.kf.update(fr.z, fr.capture_s)
-        self._depth_m = fr.depth_m
-        self._last_frame = fr
-        if anchor is None:
-            self._set_anchor(fr)
-            return
-        T_iv = fr.capture_s - anchor.capture_s
-        gpc = self.cfg.gp
-        if T_iv < gpc.min_sample_interval_s:
-            return
-        window = [c for c in self._cmd_disp if anchor.capture_s < c[0] <= fr.capture_s]
-        if T_iv <= gpc.max_sample_interval_s and self._interval_ok and window:
-            # The model's camera displacement between the two captures (not up to now: the
-            # frame is a latency old), and the commands and lag over the same cycles.
-            disp = np.sum([c[1] for c in window], axis=0)
-            u_mean = np.mean([c[2] for c in window], axis=0)
-            lag = (np.mean([c[3] for c in window], axis=0)[None, :],
-                   np.mean([c[4] for c in window], axis=0)[None, :])
-            if gpc.target_source == "filtered":
-                za, zb = self._anchor_s, self.kf.position_at(fr.capture_s)
-            else:
-                za, zb = anchor.z, fr.z
-            y = (zb - za - disp - T_iv * self._anchor_v) / T_iv
-            assert self._q is not None
-            z = self._features(za[None, :], u_mean[None, :], self._q, lag)[0]
-            if self.gp.add_sample(z, y):
-                self.counters["gp_samples"] += 1
-            else:
-                self.counters["gp_rejected"] += 1
-        else:
-            self.counters["gp_rejected"] += 1
-        self._set_anchor(fr)
-
-    def _set_anchor(self, fr: _Frame) -> None:
-        # The instrument's own velocity over the coming interval: the filter's estimate now.
-        self._anchor = fr
-        self._anchor_v = self.kf.s_dot.copy()
-        self._anchor_s = self.kf.position_at(fr.capture_s)  # the filter's, for "filtered" targets
-        self._interval_ok = True
+        J = est.J_last if est.J_last is not None else np.zeros((2, self.n))
+        return self.sampler.posterior_at(est.kf.s, u, est.q, J, self.params.loop_dt_s)
