@@ -35,6 +35,7 @@ COMMAND_MODULES = [
     "lapctl.commands.eval",
     "lapctl.commands.bench",
     "lapctl.commands.replay",
+    "lapctl.commands.vision",
 ]
 
 #: Every subcommand gets its arguments (``build_parser()``'s default: tests, docs).
