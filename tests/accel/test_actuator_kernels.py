@@ -15,11 +15,11 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from lapctl.sim.actuator import oracle_actuator
 
 from lapctl import accel
 from lapctl.config.models import LapctlConfig
 from lapctl.gp.actuator import A_MAX, ActuatorModel, excitation
-from lapctl.sim.actuator import oracle_actuator
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
 from tests.actuator.test_actuator import DT, _scenario, closed_loop_like
