@@ -79,9 +79,14 @@ def test_a_30_s_daemon_recording_replays_to_the_same_commands(
         t0 = time.monotonic()
         for at, args in CTL_SCRIPT:
             time.sleep(max(0.0, at - (time.monotonic() - t0)))
-            c = subprocess.run([sys.executable, "-m", "lapctl", "ctl", *args, "--config", str(cfg),
-                                "--timeout", "10"], capture_output=True, text=True, timeout=60)
-            replies.append((args, c.returncode, c.stdout + c.stderr))
+            # `lapctl ctl` in this process (its own Zenoh client session, the same code as the
+            # console script): a new interpreter per request took seconds to start at load 10+,
+            # so the later requests of the script came after the 30 s run had ended.
+            sent = time.monotonic() - t0
+            rc = main(["ctl", *args, "--config", str(cfg), "--timeout", "10"])
+            out = capsys.readouterr()
+            replies.append((args, rc, f"sent at {sent:.1f} s, answered at "
+                            f"{time.monotonic() - t0:.1f} s: {out.out}{out.err}"))
         d.wait(timeout=120)
     finally:
         if d.poll() is None:
