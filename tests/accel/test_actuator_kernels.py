@@ -15,10 +15,10 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from lapctl.sim.actuator import oracle_actuator
 
 from lapctl import accel
 from lapctl.config.models import LapctlConfig
+from lapctl.eval.actuator_oracle import oracle_actuator
 from lapctl.gp.actuator import A_MAX, ActuatorModel, excitation
 from lapctl.sim.plant import SimPlant
 from lapctl.sim.scenario import Scenario
