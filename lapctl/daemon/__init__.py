@@ -7,8 +7,9 @@ use :mod:`lapctl.daemon.app` without loading the controller.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from lapctl.lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from lapctl.daemon.node import Daemon
@@ -19,13 +20,7 @@ _LAZY = {"Daemon": "lapctl.daemon.node", "Notifier": "lapctl.daemon.sdnotify",
          "StallWatchdog": "lapctl.daemon.stall"}
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 __all__ = ["Daemon", "Notifier", "StallWatchdog"]

@@ -11,8 +11,9 @@ runner, the tick and the controller.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from lapctl.lazy import lazy_attributes
 
 if TYPE_CHECKING:
     from lapctl.eval.runner import EvalResult, Trace, evaluate, run_closed_loop, run_metrics
@@ -21,13 +22,7 @@ _LAZY = {name: "lapctl.eval.runner"
          for name in ("EvalResult", "Trace", "evaluate", "run_closed_loop", "run_metrics")}
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_attributes(__name__, _LAZY, globals())
 
 
 __all__ = ["EvalResult", "Trace", "evaluate", "run_closed_loop", "run_metrics"]
