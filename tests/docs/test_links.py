@@ -33,6 +33,24 @@ def _prose_lines(text: str) -> list[tuple[int, str]]:
     return out
 
 
+def _paragraphs(text: str) -> list[tuple[int, str]]:
+    """(first line number, text) of each paragraph outside fenced code: the unit a link or a
+    code span may run over several lines in."""
+    out: list[tuple[int, str]] = []
+    first, prev, lines = 0, -1, []
+    for i, line in _prose_lines(text):
+        if line.strip() and i == prev + 1 and lines:
+            lines.append(line)
+        else:
+            if lines:
+                out.append((first, "\n".join(lines)))
+            first, lines = i, ([line] if line.strip() else [])
+        prev = i
+    if lines:
+        out.append((first, "\n".join(lines)))
+    return out
+
+
 def slug(heading: str) -> str:
     """GitHub's anchor of a heading: the rendered text (links and code marks dropped),
     lower case, every character but letters, digits, ``_``, ``-`` and spaces removed, spaces
@@ -59,14 +77,16 @@ def anchors(page: Path) -> set[str]:
 
 
 def links(page: Path) -> list[tuple[int, str]]:
-    """(line, target) of every relative link of ``page`` outside code."""
+    """(line, target) of every relative link of ``page`` outside code, a link or a code span
+    over a line break included (a code span leaves its line breaks, so the lines still count)."""
     out = []
-    for i, line in _prose_lines(page.read_text(encoding="utf-8")):
-        for m in _LINK.finditer(_CODE.sub("", line)):
+    for first, para in _paragraphs(page.read_text(encoding="utf-8")):
+        prose = _CODE.sub(lambda m: "\n" * m.group().count("\n"), para)
+        for m in _LINK.finditer(prose):
             target = m.group(1)
             if re.match(r"^[a-z][a-z0-9+.-]*:", target):  # http:, https:, mailto:
                 continue
-            out.append((i, target))
+            out.append((first + prose.count("\n", 0, m.start()), target))
     return out
 
 
@@ -81,9 +101,13 @@ def test_slugs_follow_github() -> None:
 
 def test_a_broken_link_is_found(tmp_path: Path) -> None:
     (tmp_path / "a.md").write_text("# Top\n\n[ok](#top) [bad](#nowhere) [gone](b.md)\n"
-                                   "```\n[in code](c.md)\n```\n`[inline](d.md)`\n")
+                                   "```\n[in code](c.md)\n```\n`[inline](d.md)`\n"
+                                   "a link [split over\ntwo lines](e.md), `code over\n"
+                                   "two lines` then [after](#missing) and `x`\n")
     assert _broken(tmp_path / "a.md") == ["a.md:3: #nowhere (no such heading)",
-                                          "a.md:3: b.md (no such file)"]
+                                          "a.md:3: b.md (no such file)",
+                                          "a.md:8: e.md (no such file)",
+                                          "a.md:10: #missing (no such heading)"]
 
 
 def _broken(page: Path) -> list[str]:
