@@ -25,7 +25,6 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
-import msgpack
 import numpy as np
 
 from lapctl.config.models import LapctlConfig
@@ -177,7 +176,7 @@ class VisionNode:
         ``duration_s``."""
         import zenoh
 
-        from lapctl.wire.encode import Sequencer, encode_keypoints
+        from lapctl.wire.encode import Sequencer, encode_keypoints, pack
 
         dp = zenoh.CongestionControl.DROP
         pub_kp = session.declare_publisher(f"{root}/in/keypoints",
@@ -202,8 +201,7 @@ class VisionNode:
                 if src is not None:
                     self.source_info = src.source.describe()
                     self.source_info["superseded"] = src.superseded
-                body = {"v": 1, "seq": seq_st(), "stamp_ns": now, **self.status()}
-                pub_st.put(msgpack.packb(body, use_bin_type=True))
+                pub_st.put(pack(self.status(), seq=seq_st(), stamp_ns=now))
 
         try:
             while not self._stop.is_set() and (end is None or time.monotonic() < end):
