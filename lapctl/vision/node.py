@@ -29,6 +29,7 @@ import numpy as np
 
 from lapctl.config.models import LapctlConfig
 from lapctl.messages import Keypoint, KeypointFrame
+from lapctl.spine.ratelog import RateLimitedLog
 from lapctl.vision.config import VisionConfig
 from lapctl.vision.detectors import Detection, Detector, DetectorError
 from lapctl.vision.lens import Lens
@@ -86,6 +87,8 @@ class VisionNode:
         self.stamp_source = ""
         self.source_info: dict[str, Any] = {}
         self._stop = threading.Event()
+        # A frame refused, the next one published, and so on: one line a second, not 30.
+        self._ratelog = RateLimitedLog(_log, 1.0)
         self.on_result: Any = None  # optional callback(frame, result): the view, benchmarks
 
     # ------------------------------------------------------------------ one frame
@@ -202,6 +205,7 @@ class VisionNode:
                     self.source_info = src.source.describe()
                     self.source_info["superseded"] = src.superseded
                 pub_st.put(pack(self.status(), seq=seq_st(), stamp_ns=now))
+                self._ratelog.flush()
 
         try:
             while not self._stop.is_set() and (end is None or time.monotonic() < end):
@@ -253,11 +257,13 @@ class VisionNode:
                     if frame.read_ns:
                         self.processing_ms.append((now - frame.read_ns) * 1e-6)
                     if self.state != "ok":
-                        _log.info("vision: publishing (%s)", self.stamp_source)
+                        self._ratelog.log(logging.INFO, "publishing",
+                                          f"vision: publishing ({self.stamp_source})")
                     self.state, self.reason = "ok", ""
                 else:
                     if self.state == "ok":
-                        _log.warning("vision: frame refused: %s", res.refused)
+                        self._ratelog.log(logging.WARNING, "refused",
+                                          f"vision: frame refused: {res.refused}")
                     self.state, self.reason = "fault", res.refused
                 if self.on_result is not None:
                     self.on_result(frame, res)
