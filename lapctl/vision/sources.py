@@ -34,11 +34,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lapctl.exceptions import LapctlError
+from lapctl.messages import SCHEMA_VERSION
 from lapctl.vision.config import SourceConfig
+from lapctl.wire.encode import pack
 
 _log = logging.getLogger("lapctl.vision")
 Image = NDArray[Any]  # uint8 BGR (H, W, 3); cv2 types its results loosely
-FRAME_SCHEMA = 1
+FRAME_SCHEMA = SCHEMA_VERSION  # the wire's envelope: v, seq, stamp_ns (lapctl.wire.encode.pack)
 ENCODINGS = ("bgr8", "rgb8", "mono8", "jpeg", "png")
 
 
@@ -206,10 +208,9 @@ def encode_frame(image: Image, capture_ns: int, seq: int, encoding: str = "jpeg"
         data = np.ascontiguousarray(img).tobytes()
     else:
         raise ValueError(f"encoding {encoding!r} is not one of {ENCODINGS}")
-    return msgpack.packb({"v": FRAME_SCHEMA, "seq": int(seq),
-                          "stamp_ns": time.time_ns() if stamp_ns is None else int(stamp_ns),
-                          "capture_ns": int(capture_ns), "width": int(w), "height": int(h),
-                          "encoding": encoding, "data": data}, use_bin_type=True)
+    return pack({"capture_ns": int(capture_ns), "width": int(w), "height": int(h),
+                 "encoding": encoding, "data": data}, seq=seq,
+                stamp_ns=time.time_ns() if stamp_ns is None else stamp_ns)
 
 
 class FrameRejected(LapctlError):  # noqa: N818
