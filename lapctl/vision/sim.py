@@ -21,6 +21,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -197,7 +198,8 @@ class SimFrameSource(Source):
         self._latest: _Capture | None = None
         self._closed = False
         self.rendered = 0
-        self.render_ms: list[float] = []
+        # The newest 200 frames' render times (the status's median): a list grew by 30 a second.
+        self.render_ms: deque[float] = deque(maxlen=200)
         plant = runner.plant
         orig = plant._capture
 
@@ -233,7 +235,7 @@ class SimFrameSource(Source):
             self._cond.notify_all()
 
     def describe(self) -> dict[str, Any]:
-        ms = self.render_ms[-200:]
+        ms = list(self.render_ms)  # one copy (the reader thread appends)
         return {"kind": "sim", "stamp_source": self.stamp_source, "rendered": self.rendered,
                 "render_ms_p50": round(float(np.median(ms)), 2) if ms else None}
 
