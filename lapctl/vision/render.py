@@ -462,10 +462,12 @@ class Renderer:
         out = self._tissue(T_camera_in_base)
         times = exposure_times(self.cond, t_s)
         n = len(times)
+        at_capture = tools_at(t_s)  # drawn (the exposure's middle instant) and the truth
         if n == 1:
-            self._fill_polys(out, self._image_polys(tools_at(t_s)))
+            self._fill_polys(out, self._image_polys(at_capture))
         else:
-            samples = [self._image_polys(tools_at(t)) for t in times]
+            samples = [self._image_polys(at_capture if t == t_s else tools_at(t))
+                       for t in times]
             boxes = [b for b in (self._footprint(q) for q in samples) if b is not None]
             if boxes:
                 # Only the instruments' footprint changes over the exposure: each instant is
@@ -487,7 +489,7 @@ class Renderer:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7104, int(frame_index)]))
             bank = self._noise[int(rng.integers(len(self._noise)))]
             out = cv2.add(out, bank, dtype=cv2.CV_8U)
-        return Rendered(np.asarray(out), self.truth(tools_at(t_s)))
+        return Rendered(np.asarray(out), self.truth(at_capture))
 
     @staticmethod
     def _far_to_near(tools: list[ToolPose]) -> list[ToolPose]:
