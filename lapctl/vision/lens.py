@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from lapctl.camera.pinhole import PinholeCamera
 from lapctl.config.models import CameraConfig
 from lapctl.exceptions import ConfigError
 from lapctl.vision.config import LensConfig, UndistortConfig
@@ -55,6 +56,13 @@ class Lens:
                    (lens.width_px, lens.height_px), u.max_iterations, u.epsilon)
 
     @property
+    def pinhole(self) -> PinholeCamera:
+        """``P`` as the controller's camera model (:mod:`lapctl.camera.pinhole`)."""
+        P = self.P
+        return PinholeCamera(float(P[0, 0]), float(P[1, 1]), float(P[0, 2]), float(P[1, 2]),
+                             *self.size)
+
+    @property
     def criteria(self) -> tuple[int, int, float]:
         """``cv2.TermCriteria`` of the iteration."""
         return (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, self.max_iterations,
@@ -73,8 +81,7 @@ class Lens:
         p = np.asarray(pts_px, dtype=np.float64).reshape(-1, 2)
         if p.shape[0] == 0:
             return np.zeros((0, 2))
-        Pinv = np.linalg.inv(self.P)
-        xy1 = np.c_[p, np.ones(len(p))] @ Pinv.T
+        xy1 = self.pinhole.backproject(p, 1.0)
         out, _ = cv2.projectPoints(xy1, np.zeros(3), np.zeros(3), self.K, self.dist)
         return np.asarray(out, dtype=float).reshape(-1, 2)
 

@@ -201,7 +201,7 @@ class Renderer:
         self.off = (math.ceil(max(0.0, -u0)) + pad, math.ceil(max(0.0, -v0)) + pad)
         self.canvas_size = (int(math.ceil(max(u1, w)) + self.off[0] + pad),
                             int(math.ceil(max(v1, h)) + self.off[1] + pad))
-        self.P = lens.P.copy()
+        self.camera = lens.pinhole  # [camera]: the truth's pixels
         self.Pc = lens.P.copy()
         self.Pc[0, 2] += self.off[0]
         self.Pc[1, 2] += self.off[1]
@@ -239,12 +239,6 @@ class Renderer:
                                             * conditions.noise_std).astype(np.int16))
 
     # ------------------------------------------------------------------ geometry
-
-    def pinhole_px(self, p_in_camera_m: Array) -> Array:
-        """(N, 3) -> (N, 2) [camera] pixels (no distortion)."""
-        p = np.asarray(p_in_camera_m, dtype=float).reshape(-1, 3)
-        q = p @ self.P.T
-        return np.asarray(q[:, :2] / q[:, 2:3])
 
     def _canvas_px(self, p: Array) -> Array:
         q = np.asarray(p, dtype=float).reshape(-1, 3) @ self.Pc.T
@@ -506,7 +500,7 @@ class Renderer:
             if p[2] <= NEAR_M:
                 out[tool.id] = ToolTruth(None, None, None, False, 0.0)
                 continue
-            px = self.pinhole_px(p)[0]
+            px = self.camera.project(p)
             pd = self.lens.project(p)[0]
             inside = bool(0.0 <= pd[0] < w and 0.0 <= pd[1] < h)
             vis = self._visible_fraction(tool, tools)
