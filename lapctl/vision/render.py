@@ -54,8 +54,8 @@ _SHIFT = 4
 _ONE = 1 << _SHIFT
 _GRID_PX = 4     # the tissue's lens grid [px]
 _EDGE_PX = 16.0  # an outline's edges are cut this often before the lens bends them [canvas px]
-#: Marker colours (BGR at full light), by tool index; the marker detector's default ranges
-#: (``lapctl.vision.sim.MARKER_RANGES``) are these hues.
+#: Marker colours (BGR at full light), by tool index; the marker detector's ranges in
+#: ``lapctl:vision/sim.toml`` are these hues.
 MARKER_BGR = ((40, 200, 30), (230, 120, 20), (20, 210, 230), (200, 40, 200))
 
 
@@ -132,6 +132,19 @@ JAW_LENGTH_M = 0.009
 NEAR_M = 0.008
 
 
+def _canvas(lens: Lens, pad: int) -> tuple[tuple[int, int], tuple[int, int], Array]:
+    """The pinhole canvas over the whole undistorted field (and ``pad`` px): the image's
+    origin on it ``(x, y)``, its size ``(W, H)`` and its camera matrix (``lens.P`` shifted)."""
+    w, h = lens.size
+    u0, v0, u1, v1 = lens.field_bounds()
+    off = (math.ceil(max(0.0, -u0)) + pad, math.ceil(max(0.0, -v0)) + pad)
+    size = (int(math.ceil(max(u1, w)) + off[0] + pad), int(math.ceil(max(v1, h)) + off[1] + pad))
+    Pc = lens.P.copy()
+    Pc[0, 2] += off[0]
+    Pc[1, 2] += off[1]
+    return off, size, Pc
+
+
 def exposure_times(cond: Conditions, t_s: float) -> list[float]:
     """The instants [s] a frame captured at ``t_s`` is drawn at (its exposure, centred)."""
     n = cond.blur_samples if cond.exposure_s > 0.0 else 1
@@ -196,15 +209,8 @@ class Renderer:
         self.seed = int(seed)
         self.plane = plane
         w, h = lens.size
-        u0, v0, u1, v1 = lens.field_bounds()
-        pad = 6
-        self.off = (math.ceil(max(0.0, -u0)) + pad, math.ceil(max(0.0, -v0)) + pad)
-        self.canvas_size = (int(math.ceil(max(u1, w)) + self.off[0] + pad),
-                            int(math.ceil(max(v1, h)) + self.off[1] + pad))
+        self.off, self.canvas_size, self.Pc = _canvas(lens, 6)
         self.camera = lens.pinhole  # [camera]: the truth's pixels
-        self.Pc = lens.P.copy()
-        self.Pc[0, 2] += self.off[0]
-        self.Pc[1, 2] += self.off[1]
         # Where each image pixel's ray lies on the canvas, on the grid cv2.resize interpolates
         # from (sample i at pixel (i + 0.5) * W / gw - 0.5): the tissue's sampling positions.
         gw, gh = -(-w // _GRID_PX), -(-h // _GRID_PX)
@@ -217,7 +223,6 @@ class Renderer:
         self.texture = tissue_texture(self.seed, specular=conditions.specular)
         self.tex_m_per_px = tex_m_per_px
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, 7102]))
-        _cw, _ch = self.canvas_size
         self._haze: tuple[NDArray[np.uint8], NDArray[np.uint8]] | None = None
         if conditions.smoke > 0.0:
             hz = conditions.smoke * np.clip(0.5 + 0.5 * _noise_field(rng, h, w, (300, 110)),
@@ -534,11 +539,10 @@ class Renderer:
             q = np.asarray(other.point_m, dtype=float)
             oa = np.asarray(other.axis, dtype=float)
             oa = oa / np.linalg.norm(oa)
-            for a, b, r in ((q - oa * (BAND_HALF_M + JAW_LENGTH_M), q + oa * 0.40,
-                             SHAFT_RADIUS_M * 1.3),):
-                quad = self._quad(a, b, r)
-                if quad is not None:
-                    cv2.fillConvexPoly(occ, quad - shift, 255, cv2.LINE_8, _SHIFT)
+            quad = self._quad(q - oa * (BAND_HALF_M + JAW_LENGTH_M), q + oa * 0.40,
+                              SHAFT_RADIUS_M * 1.3)
+            if quad is not None:
+                cv2.fillConvexPoly(occ, quad - shift, 255, cv2.LINE_8, _SHIFT)
         hidden = int(np.count_nonzero(cv2.bitwise_and(m_band, occ)))
         return 1.0 - hidden / area
 
@@ -547,14 +551,7 @@ def render_plane_view(lens: Lens, texture: Image, m_per_px: float, T_target_in_c
                       background: int = 90, noise_std: float = 1.5, seed: int = 0) -> Image:
     """The distorted view of a planar ``texture`` (pixel (0, 0) at the target frame's origin,
     x along its columns, y along its rows, ``m_per_px`` [m]) at pose ``T_target_in_camera``."""
-    w, h = lens.size
-    u0, v0, u1, v1 = lens.field_bounds()
-    off = (math.ceil(max(0.0, -u0)) + 4, math.ceil(max(0.0, -v0)) + 4)
-    cw = int(math.ceil(max(u1, w)) + off[0] + 4)
-    ch = int(math.ceil(max(v1, h)) + off[1] + 4)
-    Pc = lens.P.copy()
-    Pc[0, 2] += off[0]
-    Pc[1, 2] += off[1]
+    off, (cw, ch), Pc = _canvas(lens, 4)
     R, t = T_target_in_camera[:3, :3], T_target_in_camera[:3, 3]
     H = Pc @ np.column_stack([R[:, 0], R[:, 1], t]) @ np.diag([m_per_px, m_per_px, 1.0])
     canvas = cv2.warpPerspective(texture, H, (cw, ch), flags=cv2.INTER_AREA | cv2.INTER_LINEAR,
