@@ -14,6 +14,8 @@ import logging
 import sys
 from pathlib import Path
 
+from lapctl.commands import CONFIG_HELP, add_log_level
+
 NAME = "vision"
 HELP = "the camera end: frames -> detector -> undistorted in/keypoints (docs/vision.md)"
 EPILOG = """exit codes: 0 the source ended or the node was stopped (--duration, SIGTERM, Ctrl-C)
@@ -27,7 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run (default): the node; tune: pick a marker's HSV range on a frame")
     p.add_argument("--vision", default="lapctl:vision/sim.toml",
                    help="the vision file (lens, source, detector; default lapctl:vision/sim.toml)")
-    p.add_argument("--config", help="the daemon's config (default: the vision file's 'config')")
+    p.add_argument("--config", help=CONFIG_HELP + "; the daemon's (default: the vision file's "
+                   "'config')")
     p.add_argument("--source", help="override the source: file:PATH, v4l2:/dev/videoN, "
                    "pipeline:STRING, zenoh:KEY")
     p.add_argument("--connect", action="append", metavar="ENDPOINT",
@@ -36,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frame", help="tune: the frame (an image file)")
     p.add_argument("--at", help="tune: the marker's pixel U,V in the frame")
     p.add_argument("--out", help="tune: the mask PNG to write (default: FRAME-mask.png)")
-    p.add_argument("--log-level", default="INFO")
+    add_log_level(p)
 
 
 def _source_override(spec: str) -> dict[str, str]:
