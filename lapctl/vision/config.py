@@ -59,7 +59,6 @@ class SourceConfig(Strict):
     backend: Literal["any", "ffmpeg", "gstreamer", "v4l2"] = "any"
     # Replay a file at its own frame rate (True) or as fast as the node can (False).
     realtime: bool = True
-    loop: bool = False
     # No frame for this long: the source is stalled (status fault, no keypoints) [s].
     stall_timeout_s: PositiveFloat = 0.5
     # Wait between reopen attempts of a lost device or pipeline [s].
