@@ -548,11 +548,11 @@ def run_hand_eye(args: argparse.Namespace) -> int:
     from lapctl.daemon.app import load
     from lapctl.kinematics.dh import DHArm
     from lapctl.kinematics.rcm import hand_eye
-    from lapctl.kinematics.transforms import invert_transform, rotation_log
     from lapctl.vision.calibration import (
         HAND_EYE_MIN_ROTATION_SPREAD_DEG,
         CalibrationError,
         calibrate_hand_eye,
+        transform_distance,
     )
     from lapctl.vision.lens import camera_matrix
 
@@ -605,8 +605,7 @@ def run_hand_eye(args: argparse.Namespace) -> int:
                             if args.min_rotation_deg is None else args.min_rotation_deg)
     X = he.T_camera_in_flange
     rpy = matrix_to_rpy(X[:3, :3])
-    old = hand_eye(cfg)
-    d = invert_transform(old) @ X
+    mm_old, deg_old = transform_distance(hand_eye(cfg), X)
     summary = [
         f"{he.stations} stations of {target.spec} ({args.method}); lens from {args.vision}",
         f"target in base from each station: rms {he.residual_mm[0]:.3f} mm (max "
@@ -620,8 +619,7 @@ def run_hand_eye(args: argparse.Namespace) -> int:
           f"[{rpy[0]:.5f}, {rpy[1]:.5f}, {rpy[2]:.5f}] rad")
     for s in summary:
         print(s)
-    print(f"against {cpath}'s: {np.linalg.norm(d[:3, 3]) * 1e3:.2f} mm, "
-          f"{math.degrees(float(np.linalg.norm(rotation_log(d[:3, :3])))):.3f} deg")
+    print(f"against {cpath}'s: {mm_old:.2f} mm, {deg_old:.3f} deg")
     for wn in he.warnings:
         print(f"lapctl calibrate hand-eye: {wn}", file=sys.stderr)
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")

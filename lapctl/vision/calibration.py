@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from lapctl.exceptions import LapctlError
-from lapctl.kinematics.transforms import invert_transform, rotation_log
+from lapctl.kinematics.transforms import invert_transform, make_transform, rotation_log
 
 Array = NDArray[np.float64]
 Image = NDArray[Any]
@@ -379,10 +379,7 @@ def target_pose(view: BoardView, K: Array, dist: Array) -> tuple[Array, float]:
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
     rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - view.image_px) ** 2, axis=1))))
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = np.asarray(tvec, float).ravel()
-    return T, rms
+    return make_transform(cv2.Rodrigues(rvec)[0], np.asarray(tvec, float).ravel()), rms
 
 
 def rotation_spread(T_flange_in_base: Array) -> tuple[float, Array]:
@@ -446,14 +443,14 @@ def _mean_transform(Ts: Array) -> Array:
 
 
 def _solve(F: Array, B: Array, method: int) -> Array:
-    X = np.eye(4)
     R, t = cv2.calibrateHandEye([f[:3, :3] for f in F], [f[:3, 3] for f in F],
                                 [b[:3, :3] for b in B], [b[:3, 3] for b in B], method=method)
-    X[:3, :3], X[:3, 3] = R, np.asarray(t, float).ravel()
-    return X
+    return make_transform(R, np.asarray(t, float).ravel())
 
 
-def _distance(A: Array, B: Array) -> tuple[float, float]:
+def transform_distance(A: Array, B: Array) -> tuple[float, float]:
+    """``(mm, deg)`` between two rigid transforms (4, 4): the translations' distance and the
+    angle of the relative rotation."""
     d = invert_transform(A) @ B
     return (float(np.linalg.norm(A[:3, 3] - B[:3, 3])) * 1e3,
             math.degrees(float(np.linalg.norm(rotation_log(d[:3, :3])))))
@@ -517,11 +514,11 @@ def calibrate_hand_eye(T_flange_in_base: Array, views: Sequence[BoardView], K: A
                 others.append(_solve(F, B, m))
             except cv2.error:
                 others.append(np.full((4, 4), np.nan))
-    d_other = [_distance(X, Y) if np.all(np.isfinite(Y)) else (math.inf, math.inf)
+    d_other = [transform_distance(X, Y) if np.all(np.isfinite(Y)) else (math.inf, math.inf)
                for Y in others]
     Tt = np.array([F[k] @ X @ B[k] for k in range(len(F))])
     Tm = _mean_transform(Tt)
-    res = np.array([_distance(Tm, T) for T in Tt])
+    res = np.array([transform_distance(Tm, T) for T in Tt])
     st_rms: dict[str, float] = {}
     all_sq = []
     for k, v in enumerate(views):
@@ -572,4 +569,5 @@ __all__ = [
     "rotation_spread",
     "target_pose",
     "tilt_spread",
+    "transform_distance",
 ]
