@@ -20,19 +20,26 @@ import time
 import cv2
 import numpy as np
 
-from lapctl.kinematics.transforms import (
-    invert_transform,
-    make_transform,
-    rotation_log,
-    rpy_to_matrix,
+from lapctl.kinematics.transforms import make_transform, rpy_to_matrix
+from lapctl.vision.calibration import (
+    Board,
+    CalibrationError,
+    calibrate_camera,
+    calibrate_hand_eye,
+    transform_distance,
 )
-from lapctl.vision.calibration import Board, CalibrationError, calibrate_camera, calibrate_hand_eye
-from lapctl.vision.calibration_views import ViewRenderer, camera_views, hand_eye_stations
+from lapctl.vision.calibration_views import (
+    CAMERA_IN_FLANGE,
+    SIM_DIST,
+    SIM_K,
+    SIM_SIZE,
+    ViewRenderer,
+    camera_views,
+    hand_eye_stations,
+    model_error_px,
+)
 
-K = np.array([[1050.0, 0.0, 640.0], [0.0, 1050.0, 512.0], [0.0, 0.0, 1.0]])
-DIST = np.array([-0.38, 0.16, 0.0, 0.0, -0.03])
-SIZE = (1280, 1024)
-X = make_transform(rpy_to_matrix([0.05, -0.03, 1.2]), [0.012, -0.008, 0.35])
+K, DIST, SIZE, X = SIM_K, SIM_DIST, SIM_SIZE, CAMERA_IN_FLANGE
 TB = make_transform(rpy_to_matrix([math.pi, 0.0, 0.3]), [0.45, 0.05, -0.10])
 
 
@@ -40,23 +47,6 @@ def rel_error(Ke: np.ndarray) -> float:
     e = [abs(Ke[0, 0] / K[0, 0] - 1), abs(Ke[1, 1] / K[1, 1] - 1), abs(Ke[0, 2] / K[0, 2] - 1),
          abs(Ke[1, 2] / K[1, 2] - 1)]
     return 100.0 * max(e)
-
-
-def model_error_px(Ke: np.ndarray, de: np.ndarray, radius_px: float = 680.0) -> float:
-    ys, xs = np.mgrid[0 : SIZE[1] + 1 : 16, 0 : SIZE[0] + 1 : 16]
-    px = np.c_[xs.ravel(), ys.ravel()].astype(float)
-    px = px[np.hypot(px[:, 0] - 640.0, px[:, 1] - 512.0) <= radius_px]
-    rays = cv2.undistortPointsIter(px.reshape(-1, 1, 2), K, DIST, np.eye(3), np.eye(3),
-                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
-    est, _ = cv2.projectPoints(np.c_[rays.reshape(-1, 2), np.ones(len(px))], np.zeros(3),
-                               np.zeros(3), Ke, de)
-    return float(np.max(np.hypot(*(est.reshape(-1, 2) - px).T)))
-
-
-def distance(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
-    d = invert_transform(A) @ B
-    return (float(np.linalg.norm(A[:3, 3] - B[:3, 3])) * 1e3,
-            math.degrees(float(np.linalg.norm(rotation_log(d[:3, :3])))))
 
 
 def camera(seeds: int) -> None:
@@ -128,7 +118,7 @@ def hand_eye(seeds: int) -> None:
                         Fn[k, :3, 3] += rng.normal(0.0, 1e-4, 3)
                 he = calibrate_hand_eye(Fn, [v for v in views[:n] if v is not None], K, DIST,
                                         check=False)
-                rows.append(distance(X, he.T_camera_in_flange))
+                rows.append(transform_distance(X, he.T_camera_in_flange))
             e = np.array(rows)
             ok = np.mean((e[:, 0] < 1.0) & (e[:, 1] < 0.2))
             print(f"| {'0.1 mm, 0.02 deg' if noise else 'exact'} | {n} | {np.median(e[:, 0]):.3f} "
@@ -141,7 +131,7 @@ def hand_eye(seeds: int) -> None:
         views = [tg.detect(r.render(T, seed=k), f"s{k}") for k, T in enumerate(B)]
         vv = [v for v in views if v is not None]
         he = calibrate_hand_eye(F, vv, K, DIST, method="tsai", check=False)
-        mm, deg = distance(X, he.T_camera_in_flange)
+        mm, deg = transform_distance(X, he.T_camera_in_flange)
         try:
             calibrate_hand_eye(F, vv, K, DIST)
             verdict = "ACCEPTED"
@@ -204,7 +194,7 @@ def threshold(seeds: int) -> None:
                 calibrate_hand_eye(F, vv, K, DIST)
             except CalibrationError:
                 refused += 1
-            rows.append((he.rotation_spread_deg, *distance(X, he.T_camera_in_flange)))
+            rows.append((he.rotation_spread_deg, *transform_distance(X, he.T_camera_in_flange)))
         e = np.array(rows)
         print(f"| {wob:g} | {np.nanmedian(e[:, 0]):.2f} | {np.median(e[:, 1]):.2f} | "
               f"{e[:, 1].max():.2f} | {e[:, 2].max():.3f} | {refused}/{seeds} |")

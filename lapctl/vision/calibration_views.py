@@ -22,12 +22,36 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
-from lapctl.kinematics.transforms import invert_transform, make_transform
+from lapctl.kinematics.transforms import invert_transform, make_transform, rpy_to_matrix
 from lapctl.vision.calibration import Board
 
 Array = NDArray[np.float64]
 Image = NDArray[Any]
 _STEP_PX = 4
+
+#: The truth of the rendered views: the simulated endoscope's lens (``lapctl:vision/sim.toml``'s
+#: ``[lens]``: f 1050 px, 1280 x 1024, k1 -0.38, k2 0.16, k3 -0.03) and a generic
+#: ``camera_in_flange`` (not a config's round one).
+SIM_K = np.array([[1050.0, 0.0, 640.0], [0.0, 1050.0, 512.0], [0.0, 0.0, 1.0]])
+SIM_DIST = np.array([-0.38, 0.16, 0.0, 0.0, -0.03])
+SIM_SIZE = (1280, 1024)
+CAMERA_IN_FLANGE = make_transform(rpy_to_matrix([0.05, -0.03, 1.2]), [0.012, -0.008, 0.35])
+
+
+def model_error_px(K: Array, dist: Array, radius_px: float = 680.0) -> float:
+    """Largest distance between the estimated (``K``, ``dist``) and the true lens's
+    (:data:`SIM_K`, :data:`SIM_DIST`) images of the same rays, over the rays the true lens puts
+    within ``radius_px`` of the image centre (where the views' corners reach: beyond, the
+    model extrapolates) [px]. The principal point's error is in it."""
+    w, h = SIM_SIZE
+    ys, xs = np.mgrid[0 : h + 1 : 16, 0 : w + 1 : 16]
+    px = np.c_[xs.ravel(), ys.ravel()].astype(float)
+    px = px[np.hypot(px[:, 0] - SIM_K[0, 2], px[:, 1] - SIM_K[1, 2]) <= radius_px]
+    rays = cv2.undistortPointsIter(px.reshape(-1, 1, 2), SIM_K, SIM_DIST, np.eye(3), np.eye(3),
+                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+    est, _ = cv2.projectPoints(np.c_[rays.reshape(-1, 2), np.ones(len(px))], np.zeros(3),
+                               np.zeros(3), K, dist)
+    return float(np.max(np.hypot(*(est.reshape(-1, 2) - px).T)))
 
 
 def rotation_about(axis: Array, angle_rad: float) -> Array:
@@ -240,4 +264,5 @@ def hand_eye_stations(r: ViewRenderer, T_camera_in_flange: Array, T_target_in_ba
     return np.array(F), np.array(B)
 
 
-__all__ = ["ViewRenderer", "camera_views", "hand_eye_stations", "rotation_about"]
+__all__ = ["CAMERA_IN_FLANGE", "SIM_DIST", "SIM_K", "SIM_SIZE", "ViewRenderer", "camera_views",
+           "hand_eye_stations", "model_error_px", "rotation_about"]

@@ -38,19 +38,25 @@ from lapctl.vision.calibration import (
     calibrate_hand_eye,
     rotation_spread,
 )
-from lapctl.vision.calibration_views import ViewRenderer, camera_views, hand_eye_stations
+from lapctl.vision.calibration_views import (
+    CAMERA_IN_FLANGE,
+    SIM_DIST,
+    SIM_K,
+    SIM_SIZE,
+    ViewRenderer,
+    camera_views,
+    hand_eye_stations,
+    model_error_px,
+)
 from lapctl.vision.config import VisionConfig, vision_config_from_dict
 from lapctl.vision.lens import Lens, check_lens
 from lapctl.wire.decode import keypoint_field
 from lapctl.wire.limits import WireLimits
 
-K_TRUE = np.array([[1050.0, 0.0, 640.0], [0.0, 1050.0, 512.0], [0.0, 0.0, 1.0]])
-DIST_TRUE = np.array([-0.38, 0.16, 0.0, 0.0, -0.03])
-SIZE = (1280, 1024)
+K_TRUE, DIST_TRUE, SIZE = SIM_K, SIM_DIST, SIM_SIZE
 CHECKER = "checkerboard:10x7:5"
 CHARUCO = "charuco:10x7:5:3.5"
-# The truth of the hand-eye tests: a generic camera_in_flange (not the config's round one).
-X_TRUE = make_transform(rpy_to_matrix([0.05, -0.03, 1.2]), [0.012, -0.008, 0.35])
+X_TRUE = CAMERA_IN_FLANGE
 
 
 @pytest.fixture(scope="module")
@@ -65,20 +71,6 @@ def recommended_dir(checker: ViewRenderer, tmp_path_factory: pytest.TempPathFact
     for k, T in enumerate(camera_views(checker, 15)):
         cv2.imwrite(str(d / f"view{k:02d}.png"), checker.render(T, seed=k))
     return d
-
-
-def _model_error_px(K: np.ndarray, dist: np.ndarray, radius_px: float = 680.0) -> float:
-    """Largest distance between the estimated and the true lens's images of the same rays, over
-    the rays the true lens puts within ``radius_px`` of the image centre (where the views'
-    corners reach: beyond, the model extrapolates) [px]. The principal point's error is in it."""
-    ys, xs = np.mgrid[0 : SIZE[1] + 1 : 16, 0 : SIZE[0] + 1 : 16]
-    px = np.c_[xs.ravel(), ys.ravel()].astype(float)
-    px = px[np.hypot(px[:, 0] - 640.0, px[:, 1] - 512.0) <= radius_px]
-    rays = cv2.undistortPointsIter(px.reshape(-1, 1, 2), K_TRUE, DIST_TRUE, np.eye(3), np.eye(3),
-                                   (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
-    p3 = np.c_[rays.reshape(-1, 2), np.ones(len(px))]
-    est, _ = cv2.projectPoints(p3, np.zeros(3), np.zeros(3), K, dist)
-    return float(np.max(np.hypot(*(est.reshape(-1, 2) - px).T)))
 
 
 def _within(K: np.ndarray, frac: float = 0.005) -> None:
@@ -130,7 +122,7 @@ def test_camera_from_the_recommended_views(recommended_dir: Path, default_config
     lens = frag["lens"]
     K = np.array([[lens["fx_px"], 0, lens["u0_px"]], [0, lens["fy_px"], lens["v0_px"]], [0, 0, 1]])
     _within(K)
-    assert _model_error_px(K, np.asarray(lens["distortion"])) < 1.0
+    assert model_error_px(K, np.asarray(lens["distortion"])) < 1.0
     assert (lens["width_px"], lens["height_px"]) == SIZE and len(lens["distortion"]) == 5
     assert out.with_suffix(".png").stat().st_size > 10_000
     # [camera] merges into the daemon config, [lens] into the vision file; the node accepts them.
@@ -165,7 +157,7 @@ def test_charuco_views_and_a_video_source(checker: ViewRenderer, tmp_path: Path)
     assert size == SIZE and len(views) == 15 and frames == 43  # stops at the 15th
     cal = calibrate_camera(views, size)
     _within(cal.K)
-    assert _model_error_px(cal.K, cal.dist) < 1.0
+    assert model_error_px(cal.K, cal.dist) < 1.0
 
 
 def test_fronto_parallel_views_are_refused(checker: ViewRenderer, tmp_path: Path,
