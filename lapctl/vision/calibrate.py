@@ -145,7 +145,7 @@ def views_from_images(files: list[Path], target: Board,
     return views, missing, size
 
 
-def _outline(v: BoardView, target: Board, size: tuple[int, int]) -> Array | None:
+def _outline(v: BoardView, size: tuple[int, int]) -> Array:
     """The board's corners' extreme points as a signature of the view [image fractions]."""
     p = v.image_px / np.array(size, float)
     o = v.object_m[:, :2]
@@ -193,9 +193,8 @@ def views_from_source(spec: str, target: Board, n_views: int,
             v = target.detect(img, f"frame {f.index}")
             if v is None:
                 continue
-            sig = _outline(v, target, s)
-            if sig is None or any(float(np.max(np.abs(sig - o))) < NEW_VIEW_FRACTION
-                                  for o in sigs):
+            sig = _outline(v, s)
+            if any(float(np.max(np.abs(sig - o))) < NEW_VIEW_FRACTION for o in sigs):
                 continue
             views.append(v)
             sigs.append(sig)
