@@ -15,6 +15,7 @@ import argparse
 import os
 import time
 
+import cv2
 import numpy as np
 
 from lapctl.config.load import load_config
@@ -29,6 +30,22 @@ from lapctl.wire.encode import encode_keypoints
 
 AX = tuple(np.array([-0.7, -0.3, -0.5]) / np.linalg.norm([-0.7, -0.3, -0.5]))
 AX2 = tuple(np.array([0.6, -0.75, -0.2]) / np.linalg.norm([0.6, -0.75, -0.2]))
+
+
+def lens_figures(lens: Lens) -> None:
+    """docs/vision.md section 3: how much of the image undistorts outside [0, W] x [0, H], the
+    undistorted field, and OpenCV's default undistortPoints against the iterated one."""
+    w, h = lens.size
+    ys, xs = np.mgrid[0:h:4, 0:w:4]  # every 4th pixel of the image
+    px = np.c_[xs.ravel(), ys.ravel()].astype(float)
+    und = lens.undistort(px)
+    out = ~((und[:, 0] >= 0) & (und[:, 0] <= w) & (und[:, 1] >= 0) & (und[:, 1] <= h))
+    u0, v0, u1, v1 = lens.field_bounds()
+    default = cv2.undistortPoints(px.reshape(-1, 1, 2), lens.K, lens.dist, None,
+                                  lens.P).reshape(-1, 2)
+    print(f"lens: {100 * out.mean():.1f}% of the image undistorts outside [0, W] x [0, H]; field "
+          f"u {u0:.0f}..{u1:.0f}, v {v0:.0f}..{v1:.0f} px; cv2.undistortPoints off by up to "
+          f"{np.max(np.hypot(*(default - und).T)):.1f} px")
 
 
 def main() -> None:
@@ -48,6 +65,7 @@ def main() -> None:
         opts["band_length_over_width"] = None
     det = load_detector("markers", opts, DetectorContext(lens.K, lens.dist, lens.size))
     print(f"load {os.getloadavg()[0]:.1f}")
+    lens_figures(lens)
     rng = np.random.default_rng(0)
     for cond in a.conditions.split(","):
         r = Renderer(lens, Conditions.named("specular" if cond in ("occlusion", "exit")
