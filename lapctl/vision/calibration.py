@@ -379,7 +379,8 @@ def target_pose(view: BoardView, K: Array, dist: Array) -> tuple[Array, float]:
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
     proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
     rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - view.image_px) ** 2, axis=1))))
-    return make_transform(cv2.Rodrigues(rvec)[0], np.asarray(tvec, float).ravel()), rms
+    R = np.asarray(cv2.Rodrigues(rvec)[0], float)
+    return make_transform(R, np.asarray(tvec, float).ravel()), rms
 
 
 def rotation_spread(T_flange_in_base: Array) -> tuple[float, Array]:
