@@ -3,10 +3,11 @@
 The simulated endoscope's lens (f 1050 px, 1280 x 1024, k1 -0.38, k2 0.16, k3 -0.03) sees a
 board (:mod:`lapctl.vision.calibration_views`). Camera: per target and seed, the first N views
 of a recommended set (tilted 20-40 degrees, across the image) -> the largest relative error of
-fx, fy, u0, v0 and the lens model's error over the field the corners reach; the fronto-parallel
-set with plain OpenCV. Hand-eye: the first N stations of a recommended set, with exact flange
+fx, fy, u0, v0 and the lens model's error over the field the corners reach; the detected corners
+against the truth; 5 against 8 coefficients out to the image's corner; the fronto-parallel set
+with plain OpenCV. Hand-eye: the first N stations of a recommended set, with exact flange
 poses and with a robot's pose noise (0.1 mm, 0.02 degrees per axis, 1 sigma) -> the error of
-camera_in_flange; the one-axis set with plain OpenCV.
+camera_in_flange; each OpenCV method; the one-axis set with plain OpenCV.
 Usage: python scripts/bench_calibration.py [--seeds 5] [--only camera|hand-eye|threshold]
 """
 
@@ -22,6 +23,7 @@ import numpy as np
 
 from lapctl.kinematics.transforms import make_transform, rpy_to_matrix
 from lapctl.vision.calibration import (
+    HAND_EYE_METHODS,
     Board,
     CalibrationError,
     calibrate_camera,
@@ -58,6 +60,9 @@ def camera(seeds: int) -> None:
         r = ViewRenderer(K, DIST, SIZE, Board.parse(spec))
         per_n: dict[int, list[tuple[float, float, float]]] = {n: [] for n in (8, 10, 15, 20)}
         t_det: list[float] = []
+        corner_err: list[np.ndarray] = []
+        corner_px = float(np.hypot(K[0, 2], K[1, 2]))  # the image corner's distance from u0, v0
+        coeffs: dict[int, list[float]] = {5: [], 8: []}
         for s in range(seeds):
             views = []
             for k, T in enumerate(camera_views(r, 20, seed=s)):
@@ -67,15 +72,24 @@ def camera(seeds: int) -> None:
                 t_det.append(time.perf_counter() - t0)
                 if v is not None:
                     views.append(v)
+                    corner_err.append(np.hypot(*(v.image_px - r.corners_px(T)[v.ids]).T))
             for n in per_n:
                 cal = calibrate_camera(views[:n], SIZE, check=False)
                 per_n[n].append((rel_error(cal.K), model_error_px(cal.K, cal.dist), cal.rms_px))
+            for nc in coeffs:
+                cal = calibrate_camera(views[:15], SIZE, n_coeffs=nc, check=False)
+                coeffs[nc].append(model_error_px(cal.K, cal.dist, corner_px))
         for n, rows in per_n.items():
             e = np.array(rows)
             print(f"| {spec} | {n} | {np.median(e[:, 0]):.3f} | {e[:, 0].max():.3f} | "
                   f"{np.mean(e[:, 0] <= 0.5):.0%} | {e[:, 1].max():.2f} | "
                   f"{np.median(e[:, 2]):.3f} |")
         print(f"detection {spec}: median {1e3 * np.median(t_det):.0f} ms per 1280x1024 view")
+        ce = np.concatenate(corner_err)
+        print(f"corners {spec}: against cv2.projectPoints' truth median {np.median(ce):.3f} px, "
+              f"p95 {np.percentile(ce, 95):.3f}, max {ce.max():.3f}")
+        print(f"coefficients {spec}, 15 views: model error out to the image's corner, max "
+              f"{max(coeffs[5]):.2f} px with 5, {max(coeffs[8]):.2f} px with 8")
     r = ViewRenderer(K, DIST, SIZE, Board.parse("charuco:10x7:5:3.5"))
     print("\nFronto-parallel (tilts 0-3 degrees), 15 views, plain OpenCV:")
     for s in range(seeds):
@@ -124,6 +138,13 @@ def hand_eye(seeds: int) -> None:
             print(f"| {'0.1 mm, 0.02 deg' if noise else 'exact'} | {n} | {np.median(e[:, 0]):.3f} "
                   f"| {e[:, 0].max():.3f} | {np.median(e[:, 1]):.4f} | {e[:, 1].max():.4f} | "
                   f"{ok:.0%} |")
+    print("\nEach OpenCV method, 12 stations, exact flange poses: error of camera_in_flange "
+          "median / max [mm]")
+    for method in HAND_EYE_METHODS:
+        e = np.array([transform_distance(X, calibrate_hand_eye(
+            F[:12], [v for v in views[:12] if v is not None], K, DIST, method=method,
+            check=False).T_camera_in_flange)[0] for F, views in sets])
+        print(f"  {method}: {np.median(e):.3f} / {e.max():.3f}")
     print("\nRotations about one axis (the scope turned about its shaft), 12 stations, plain "
           "OpenCV:")
     for s in range(seeds):
