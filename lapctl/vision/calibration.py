@@ -508,7 +508,7 @@ def calibrate_hand_eye(T_flange_in_base: Array, views: Sequence[BoardView], K: A
         raise CalibrationError(f"cv2.calibrateHandEye ({method}) returned a non-finite result")
     others = []
     # The cross-check: the other closed forms (Andreff's linear one is the least accurate on
-    # rendered views, 0.5 mm against 0.05 mm, so it checks only itself).
+    # rendered views, scripts/bench_calibration.py --only hand-eye, so it checks only itself).
     for n, m in HAND_EYE_METHODS.items():
         if n != method and n != "andreff":
             try:
